@@ -1,0 +1,40 @@
+# The two commands a new user types: `make demo` and `make test`. Both set up
+# everything themselves (the PyPI torch wheel into .venv) and are quick when done.
+
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+TORCH_VERSION := 2.11.0
+TORCH_STAMP := $(VENV)/.torch-$(TORCH_VERSION)
+BIN := target/release/avatargen
+DEMO_OUT ?= demo
+
+.PHONY: setup build test demo lint clean
+
+setup: $(TORCH_STAMP)
+
+# tch 0.24 builds against libtorch 2.11 taken from the torch wheel; `.venv/torch` is a
+# stable link to the wheel's package folder, which .cargo/config.toml points LIBTORCH at.
+$(TORCH_STAMP):
+	@command -v cargo >/dev/null || { echo "cargo not found: install Rust (rustup.rs)"; exit 1; }
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION)
+	ln -sfn "$$($(VENV)/bin/python -c 'import os, torch; print(os.path.dirname(torch.__file__))' 2>/dev/null)" $(VENV)/torch
+	test -f $(VENV)/torch/lib/libtorch_cpu.so
+	touch $@
+
+build: setup
+	cargo build --release -p avatargen-cli
+
+lint: setup
+	cargo fmt --all -- --check
+	cargo clippy --workspace --all-targets -- -D warnings
+
+test: lint
+	cargo test --workspace
+
+demo: build
+	$(BIN) demo --out $(DEMO_OUT)
+
+clean:
+	cargo clean

@@ -1,0 +1,125 @@
+//! The `avatargen` command line: parses flags and calls the library.
+
+use anyhow::{bail, Context, Result};
+use avatargen::image_io::{grid, write_png};
+use avatargen::preview::{render_views, PreviewSettings, SKIN_COLOUR};
+use avatargen_body::{BodyModel, BodyParams, BodyPose};
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use tch::{Device, Kind};
+
+#[derive(Parser)]
+#[command(
+    name = "avatargen",
+    version,
+    about = "Animatable 3D-aware generation of clothed humans"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Pose and shape a body model; write its mesh (and renders, to a folder).
+    Body(BodyArgs),
+    /// The end-to-end demo `make demo` runs.
+    Demo {
+        #[arg(long, default_value = "demo")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 6)]
+        views: usize,
+        #[arg(long, default_value_t = 192)]
+        resolution: usize,
+    },
+}
+
+#[derive(clap::Args)]
+struct BodyArgs {
+    /// `default` (the bundled free body) or an SMPL-format .npz.
+    #[arg(long, default_value = "default")]
+    model: String,
+    /// Shape coefficients, comma-separated (overrides the pose file's betas).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    betas: Option<Vec<f32>>,
+    /// JSON pose file with scale, transl, global_orient, body_pose, betas.
+    #[arg(long)]
+    pose: Option<PathBuf>,
+    /// Number of renders around the body when --out is a folder.
+    #[arg(long, default_value_t = 4)]
+    views: usize,
+    #[arg(long, default_value_t = 512)]
+    resolution: usize,
+    /// A mesh file (.obj, .ply, .glb) or a folder for body.glb plus renders.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Body(args) => body(args),
+        Command::Demo {
+            out,
+            views,
+            resolution,
+        } => avatargen::demo::run_body_demo(&out, views, resolution),
+    }
+}
+
+fn body(args: BodyArgs) -> Result<()> {
+    let model = BodyModel::load_named(&args.model)?;
+    let mut pose = match &args.pose {
+        Some(path) => BodyPose::from_json_file(path)?,
+        None => BodyPose::default(),
+    };
+    if let Some(betas) = args.betas {
+        if let Some(bad) = betas.iter().find(|b| !b.is_finite()) {
+            bail!("--betas: {bad} is not a finite number");
+        }
+        pose.betas = betas;
+    }
+    let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
+    let output = model.forward(&params);
+    let mut mesh = model.mesh(&output.vertices, 0)?;
+    mesh.compute_normals();
+    let is_mesh_file = matches!(
+        args.out.extension().and_then(|e| e.to_str()),
+        Some("obj" | "ply" | "glb")
+    );
+    if is_mesh_file {
+        avatargen_geometry::io::write_mesh(&args.out, &mesh)
+            .with_context(|| format!("cannot write {}", args.out.display()))?;
+        eprintln!("wrote {}", args.out.display());
+        return Ok(());
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let colours = vec![SKIN_COLOUR; mesh.positions.len()];
+    let mut coloured = mesh.clone();
+    coloured.colors = Some(colours.clone());
+    avatargen_geometry::io::write_mesh(&args.out.join("body.glb"), &coloured)?;
+    let settings = PreviewSettings {
+        resolution: args.resolution,
+        ..PreviewSettings::default()
+    };
+    let views = render_views(&mesh, &colours, args.views.max(1), &settings)?;
+    for (i, view) in views.iter().enumerate() {
+        write_png(&args.out.join(format!("view_{i:02}.png")), view)?;
+    }
+    write_png(
+        &args.out.join("views.png"),
+        &grid(&views, views.len(), 4, [255, 255, 255])?,
+    )?;
+    eprintln!(
+        "wrote {} (body.glb, {} views)",
+        args.out.display(),
+        views.len()
+    );
+    Ok(())
+}
