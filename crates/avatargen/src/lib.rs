@@ -2,6 +2,10 @@
 //! `shared/paper/avatargen.tex`, map in `DESIGN.md`).
 
 pub mod atomic;
+pub mod config;
+pub mod data;
 pub mod demo;
 pub mod image_io;
 pub mod preview;
+pub mod stylegan;
+pub mod triplane;

@@ -42,6 +42,10 @@ struct BodyArgs {
     /// Shape coefficients, comma-separated (overrides the pose file's betas).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     betas: Option<Vec<f32>>,
+    /// Describe the person instead of giving betas (default body only), e.g.
+    /// `gender=0.2,height=0.8`; names: gender, age, muscle, weight, height, proportions.
+    #[arg(long, conflicts_with = "betas")]
+    phenotype: Option<String>,
     /// JSON pose file with scale, transl, global_orient, body_pose, betas.
     #[arg(long)]
     pose: Option<PathBuf>,
@@ -83,6 +87,10 @@ fn body(args: BodyArgs) -> Result<()> {
             bail!("--betas: {bad} is not a finite number");
         }
         pose.betas = betas;
+    }
+    if let Some(spec) = &args.phenotype {
+        let phenotype = avatargen_body::phenotype::Phenotype::parse(spec)?;
+        pose.betas = avatargen_body::phenotype::phenotype_betas(&model, &phenotype)?;
     }
     let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
     let output = model.forward(&params);

@@ -14,9 +14,11 @@
 //!   and axis), shared by every triangle of the neighbouring cells; vertices are ordered
 //!   by that key, so dense and banded extraction of the same surface give identical
 //!   meshes.
-//! - **Watertight**: the case table is generated (not copied) from one rule applied to
-//!   each cell face on its own: a face whose four corners alternate inside/outside
-//!   separates its two inside corners. Neighbouring cells see the same face values, so
+//! - **Watertight**: the 256-case table (Lorensen–Cline's cases, with every
+//!   configuration listed rather than folded by complement symmetry, which is what
+//!   cracks the original 15-case table) is generated at first use, not copied, from one
+//!   rule applied to each cell face on its own: a face whose four corners alternate
+//!   inside/outside separates its two inside corners. Neighbouring cells see the same face values, so
 //!   they draw the same segments on it and the surface has no cracks: a surface that
 //!   does not reach the grid boundary comes out closed ([`TriMesh::is_watertight`]).
 //! - **No degenerate triangles**: the crossing on an edge is clamped to

@@ -1,0 +1,266 @@
+//! One configuration struct for the whole model, saved inside every checkpoint, with the
+//! paper's preset and a tiny one for CPU. Every size the paper ablates is a field here.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// How geometry becomes density (ablation "SDF vs density").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GeometryMode {
+    /// d = d_o + Δd, σ = sigmoid(−d/α)/α (the paper).
+    Sdf,
+    /// A density field as EG3D: σ = softplus(MLP) with no body SDF (the ablation).
+    Density,
+}
+
+/// Where the body-SDF prior compares d against d_o (ablation "observation vs canonical").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorSpace {
+    /// d_o of the posed body at the observation-space sample (the paper).
+    Observation,
+    /// d_o of the canonical body at the canonical point x̄.
+    Canonical,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GeneratorConfig {
+    pub z_dim: usize,
+    pub w_dim: usize,
+    pub mapping_layers: usize,
+    /// Side of each tri-plane.
+    pub triplane_resolution: usize,
+    /// Channels per plane (the synthesis network outputs 3x this).
+    pub triplane_channels: usize,
+    pub channel_base: usize,
+    pub channel_max: usize,
+    /// Neural rendering resolution at the start of training.
+    pub neural_resolution: usize,
+    /// Neural rendering resolution after growth (equal to `neural_resolution`: no growth).
+    pub neural_resolution_final: usize,
+    pub samples_per_ray: usize,
+    /// Resolution of the super-resolved output image.
+    pub image_resolution: usize,
+    /// Channels of the two super-resolution blocks.
+    pub superres_channels: [usize; 2],
+    /// Feature channels of the colour branch; the first three are the raw RGB.
+    pub feature_channels: usize,
+    /// Hidden width of the SDF and colour MLPs.
+    pub decoder_hidden: usize,
+    /// Nearest body vertices whose skinning weights a sample takes (k of k-NN).
+    pub knn_k: usize,
+    pub residual_deformation: bool,
+    pub deformation_hidden: usize,
+    pub deformation_layers: usize,
+    /// Frequencies of the positional embedding of x in the deformation MLP.
+    pub deformation_frequencies: usize,
+    pub geometry: GeometryMode,
+    /// Initial α of σ = sigmoid(−d/α)/α, metres (learnable).
+    pub alpha_init: f64,
+    /// Ray near/far come from the posed body's box grown by this margin, metres.
+    pub ray_box_margin: f32,
+    /// Samples farther than this outside the body skip the networks and count as empty.
+    pub cull_margin: f32,
+    pub cull_empty_samples: bool,
+    /// Background of the feature image (raw RGB in [−1, 1] for the first three channels).
+    pub background: f32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LossConfig {
+    pub r1_gamma: f64,
+    pub r1_interval: usize,
+    pub eikonal: f64,
+    pub minimal_surface: f64,
+    /// Sharpness of the minimal-surface penalty exp(−k|d|).
+    pub minimal_surface_sharpness: f64,
+    pub deformation: f64,
+    pub prior: f64,
+    pub body_sdf_prior: bool,
+    pub prior_space: PriorSpace,
+    /// κ of w(x) = exp(−d_o²/κ), metres².
+    pub prior_kappa: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    pub name: String,
+    /// `default` or a path to an SMPL-format `.npz`.
+    pub body_model: String,
+    pub generator: GeneratorConfig,
+    pub loss: LossConfig,
+}
+
+impl Config {
+    /// The paper's sizes (appendix and DESIGN.md).
+    pub fn paper() -> Self {
+        Config {
+            name: "paper".into(),
+            body_model: "default".into(),
+            generator: GeneratorConfig {
+                z_dim: 512,
+                w_dim: 512,
+                mapping_layers: 8,
+                triplane_resolution: 256,
+                triplane_channels: 32,
+                channel_base: 32768,
+                channel_max: 512,
+                neural_resolution: 64,
+                neural_resolution_final: 128,
+                samples_per_ray: 48,
+                image_resolution: 512,
+                superres_channels: [128, 64],
+                feature_channels: 32,
+                decoder_hidden: 64,
+                knn_k: 1,
+                residual_deformation: true,
+                deformation_hidden: 128,
+                deformation_layers: 4,
+                deformation_frequencies: 6,
+                geometry: GeometryMode::Sdf,
+                alpha_init: 0.01,
+                ray_box_margin: 0.15,
+                cull_margin: 0.1,
+                cull_empty_samples: true,
+                background: 1.0,
+            },
+            loss: LossConfig::paper(),
+        }
+    }
+
+    /// Small enough to train on two CPU cores in minutes.
+    pub fn tiny() -> Self {
+        let mut c = Config::paper();
+        c.name = "tiny".into();
+        let g = &mut c.generator;
+        g.z_dim = 128;
+        g.w_dim = 128;
+        g.mapping_layers = 2;
+        g.triplane_resolution = 64;
+        g.triplane_channels = 16;
+        g.channel_base = 4096;
+        g.channel_max = 128;
+        g.neural_resolution = 32;
+        g.neural_resolution_final = 32;
+        g.samples_per_ray = 24;
+        g.image_resolution = 64;
+        g.superres_channels = [64, 32];
+        g.feature_channels = 16;
+        g.decoder_hidden = 32;
+        g.deformation_hidden = 64;
+        g.deformation_layers = 3;
+        g.deformation_frequencies = 4;
+        c
+    }
+
+    /// `tiny`, `paper`, or a JSON file holding a whole config.
+    pub fn named(name: &str) -> anyhow::Result<Self> {
+        match name {
+            "tiny" => Ok(Config::tiny()),
+            "paper" => Ok(Config::paper()),
+            path => Config::load(Path::new(path)),
+        }
+    }
+
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        let config: Config = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a valid avatargen config", path.display()))?;
+        config
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(config)
+    }
+
+    /// Checks the relations between sizes, naming the field at fault.
+    pub fn validate(&self) -> Result<(), String> {
+        let g = &self.generator;
+        let power_of_two = |name: &str, v: usize| {
+            if v >= 4 && v.is_power_of_two() {
+                Ok(())
+            } else {
+                Err(format!("generator.{name} = {v} must be a power of two ≥ 4"))
+            }
+        };
+        power_of_two("triplane_resolution", g.triplane_resolution)?;
+        power_of_two("neural_resolution", g.neural_resolution)?;
+        power_of_two("neural_resolution_final", g.neural_resolution_final)?;
+        power_of_two("image_resolution", g.image_resolution)?;
+        if g.neural_resolution_final < g.neural_resolution {
+            return Err("generator.neural_resolution_final is below neural_resolution".into());
+        }
+        if g.image_resolution < g.neural_resolution_final {
+            return Err(
+                "generator.image_resolution is below the neural rendering resolution".into(),
+            );
+        }
+        if g.feature_channels < 3 {
+            return Err("generator.feature_channels must be at least 3 (raw RGB)".into());
+        }
+        if g.knn_k == 0 || g.knn_k > 8 {
+            return Err(format!("generator.knn_k = {} must be in 1..=8", g.knn_k));
+        }
+        if g.samples_per_ray < 2 {
+            return Err("generator.samples_per_ray must be at least 2".into());
+        }
+        for (name, v) in [
+            ("z_dim", g.z_dim),
+            ("w_dim", g.w_dim),
+            ("triplane_channels", g.triplane_channels),
+        ] {
+            if v == 0 {
+                return Err(format!("generator.{name} must be positive"));
+            }
+        }
+        if !(g.alpha_init > 0.0) {
+            return Err("generator.alpha_init must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+impl LossConfig {
+    /// The paper's weights: λ_Reg 10, λ_Eik 1e-3, λ_Minsurf 0.05, λ_Deform 10, λ_Prior 1.
+    pub fn paper() -> Self {
+        LossConfig {
+            r1_gamma: 10.0,
+            r1_interval: 16,
+            eikonal: 1e-3,
+            minimal_surface: 0.05,
+            minimal_surface_sharpness: 100.0,
+            deformation: 10.0,
+            prior: 1.0,
+            body_sdf_prior: true,
+            prior_space: PriorSpace::Observation,
+            prior_kappa: 0.01,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_round_trip_through_json() {
+        for c in [Config::paper(), Config::tiny()] {
+            c.validate().unwrap();
+            let text = serde_json::to_string(&c).unwrap();
+            let back: Config = serde_json::from_str(&text).unwrap();
+            assert_eq!(back, c);
+        }
+    }
+
+    #[test]
+    fn bad_sizes_name_the_field() {
+        let mut c = Config::tiny();
+        c.generator.triplane_resolution = 48;
+        assert!(c.validate().unwrap_err().contains("triplane_resolution"));
+        let mut c = Config::tiny();
+        c.generator.knn_k = 0;
+        assert!(c.validate().unwrap_err().contains("knn_k"));
+    }
+}
