@@ -63,6 +63,9 @@ pub struct GeneratorConfig {
     /// Samples farther than this outside the body skip the networks and count as empty.
     pub cull_margin: f32,
     pub cull_empty_samples: bool,
+    /// Tighten each ray's near/far to where it passes within `cull_margin` of the posed
+    /// body (found by a cheap vertex-distance pass), so the samples concentrate there.
+    pub body_guided_bounds: bool,
     /// Background of the feature image (raw RGB in [−1, 1] for the first three channels).
     pub background: f32,
 }
@@ -119,10 +122,11 @@ impl Config {
                 deformation_layers: 4,
                 deformation_frequencies: 6,
                 geometry: GeometryMode::Sdf,
-                alpha_init: 0.01,
+                alpha_init: 0.005,
                 ray_box_margin: 0.15,
                 cull_margin: 0.1,
                 cull_empty_samples: true,
+                body_guided_bounds: true,
                 background: 1.0,
             },
             loss: LossConfig::paper(),

@@ -2,10 +2,18 @@
 //! `shared/paper/avatargen.tex`, map in `DESIGN.md`).
 
 pub mod atomic;
+pub mod body_sdf;
+pub mod canonical;
 pub mod config;
 pub mod data;
+pub mod decoder;
+pub mod deformation;
 pub mod demo;
 pub mod image_io;
+pub mod posed_body;
 pub mod preview;
+pub mod rays;
+pub mod renderer;
 pub mod stylegan;
 pub mod triplane;
+pub mod volume;

@@ -76,7 +76,10 @@ pub fn render_view(
     // A light over the camera's shoulder, so every view is lit from the front.
     let options = LambertOptions {
         background: settings.background,
-        light_direction: vec3::add(vec3::normalize(vec3::scale(camera.forward(), -1.0)), [0.3, 0.6, 0.0]),
+        light_direction: vec3::add(
+            vec3::normalize(vec3::scale(camera.forward(), -1.0)),
+            [0.3, 0.6, 0.0],
+        ),
         ..LambertOptions::default()
     };
     let r = settings.resolution;

@@ -1,0 +1,145 @@
+//! The posed bodies of a batch: the body model's forward pass on tensors, plus the CPU
+//! spatial structures (k-d tree over vertices, BVH over triangles) the canonical mapping
+//! and the body SDF query. Rebuilt for every batch, since every sample has its own pose.
+
+use anyhow::{Context, Result};
+use avatargen_body::model::tensor_to_points;
+use avatargen_body::{BodyModel, BodyOutput, BodyParams, CanonicalBody};
+use avatargen_geometry::bvh::{Bvh, MeshTopology};
+use avatargen_geometry::kdtree::KdTree;
+use avatargen_geometry::vec3::{self, Vec3};
+use avatargen_geometry::TriMesh;
+use rayon::prelude::*;
+use std::sync::Arc;
+use tch::{Device, Kind, Tensor};
+
+/// What every batch shares: the body model, the canonical body, the mesh topology, and
+/// the skinning weights as a tensor on the model's device.
+#[derive(Debug)]
+pub struct BodyContext {
+    pub model: BodyModel,
+    pub canonical: CanonicalBody,
+    pub topology: Arc<MeshTopology>,
+    /// Longest edge of the rest template, metres: bounds how much farther the nearest
+    /// vertex can be than the nearest surface point (for culling by vertex distance).
+    pub max_edge_length: f32,
+    /// BVH of the canonical body (prior in canonical space, canonical meshes).
+    pub canonical_bvh: Bvh,
+}
+
+impl BodyContext {
+    pub fn new(model: BodyModel) -> Result<Self> {
+        let canonical = CanonicalBody::new(&model);
+        let canonical_mesh =
+            TriMesh::new(tensor_to_points(&canonical.vertices), model.faces.clone())
+                .with_context(|| format!("{}: canonical body mesh", model.source))?;
+        let topology = Arc::new(MeshTopology::new(&canonical_mesh)?);
+        let canonical_bvh = Bvh::build_with_topology(&canonical_mesh, topology.clone())?;
+        let rest = tensor_to_points(&model.v_template);
+        let max_edge_length = model
+            .faces
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .map(|(a, b)| vec3::norm(vec3::sub(rest[a as usize], rest[b as usize])))
+            .fold(0.0f32, f32::max);
+        Ok(BodyContext {
+            model,
+            canonical,
+            topology,
+            max_edge_length,
+            canonical_bvh,
+        })
+    }
+
+    pub fn device(&self) -> Device {
+        self.model.device()
+    }
+
+    /// The context with the model's tensors on `device`.
+    pub fn to_device(self, device: Device) -> Self {
+        let model = self.model.to(device, Kind::Float);
+        let canonical = CanonicalBody::new(&model);
+        BodyContext {
+            model,
+            canonical,
+            ..self
+        }
+    }
+}
+
+/// One batch of posed bodies.
+pub struct PosedBodies {
+    pub output: BodyOutput,
+    /// Rest-space offsets from each body's rest shape to the canonical rest shape, (B, V, 3).
+    pub rest_offsets: Tensor,
+    pub vertices: Vec<Vec<Vec3>>,
+    pub trees: Vec<KdTree>,
+    pub bvhs: Vec<Bvh>,
+    /// Axis-aligned bounds of each posed body.
+    pub bounds: Vec<(Vec3, Vec3)>,
+}
+
+impl PosedBodies {
+    /// Poses the bodies of (B, 86) body vectors (the label layout).
+    pub fn new(context: &BodyContext, body_vectors: &Tensor) -> Result<Self> {
+        let params = BodyParams::from_vectors(&body_vectors.to_kind(Kind::Float));
+        let output = context.model.forward(&params);
+        let rest_offsets = context.canonical.rest_offsets(&output);
+        let batch = output.vertices.size()[0];
+        let vertices: Vec<Vec<Vec3>> = (0..batch)
+            .map(|b| tensor_to_points(&output.vertices.get(b)))
+            .collect();
+        // Tensors are not Sync: hand the threads only plain data.
+        let faces = &context.model.faces;
+        let topology = &context.topology;
+        let built: Vec<Result<(KdTree, Bvh)>> = vertices
+            .par_iter()
+            .map(|v| {
+                let mesh = TriMesh::new(v.clone(), faces.clone())
+                    .context("posed body mesh (a NaN in the body label?)")?;
+                let tree = KdTree::build(v)?;
+                let bvh = Bvh::build_with_topology(&mesh, topology.clone())?;
+                Ok((tree, bvh))
+            })
+            .collect();
+        let mut trees = Vec::with_capacity(built.len());
+        let mut bvhs = Vec::with_capacity(built.len());
+        for b in built {
+            let (t, h) = b?;
+            trees.push(t);
+            bvhs.push(h);
+        }
+        let bounds = vertices
+            .iter()
+            .map(|v| {
+                v.iter().fold(
+                    ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+                    |(lo, hi), &p| (vec3::min(lo, p), vec3::max(hi, p)),
+                )
+            })
+            .collect();
+        Ok(PosedBodies {
+            output,
+            rest_offsets,
+            vertices,
+            trees,
+            bvhs,
+            bounds,
+        })
+    }
+
+    pub fn batch_size(&self) -> usize {
+        self.vertices.len()
+    }
+
+    /// Bounds of body `b` grown by `margin`, as two (3,) tensors.
+    pub fn box_tensors(&self, b: usize, margin: f32, device: Device) -> (Tensor, Tensor) {
+        let (lo, hi) = self.bounds[b];
+        let lo = lo.map(|v| v - margin);
+        let hi = hi.map(|v| v + margin);
+        (
+            Tensor::from_slice(&lo).to_device(device),
+            Tensor::from_slice(&hi).to_device(device),
+        )
+    }
+}

@@ -1,0 +1,175 @@
+//! FIR resampling: upsample by zero insertion, pad, filter, downsample (StyleGAN2's
+//! `upfirdn2d`), and the convolution-with-resampling every StyleGAN2 layer goes through.
+//!
+//! Filters are 1-D and applied separably along x then y. The padding convention is
+//! StyleGAN2's: `pad = [x0, x1, y0, y1]` is added (negative: cropped) after zero
+//! insertion and before filtering, so an input of size `h` gives
+//! `(h * up + y0 + y1 - taps) / down + 1` rows.
+
+use tch::Tensor;
+
+/// The binomial filter StyleGAN2 uses for every resampling step (unnormalised).
+pub const FIR_TAPS: [f64; 4] = [1.0, 3.0, 3.0, 1.0];
+
+/// `taps` scaled to sum to one, so filtering preserves the mean of a constant image.
+pub fn normalised(taps: &[f64]) -> Vec<f64> {
+    let sum: f64 = taps.iter().sum();
+    taps.iter().map(|t| t / sum).collect()
+}
+
+/// StyleGAN2's upfirdn2d on an NCHW tensor with a separable 1-D filter `f` (used as
+/// given: it is not normalised here). The filter is convolved (not correlated), which
+/// only matters for asymmetric filters. `gain` scales the 2-D result (each axis takes
+/// its square root).
+pub fn upfirdn2d(x: &Tensor, f: &[f64], up: i64, down: i64, pad: [i64; 4], gain: f64) -> Tensor {
+    assert!(up >= 1 && down >= 1, "upfirdn2d: up and down must be >= 1");
+    assert!(!f.is_empty(), "upfirdn2d: empty filter");
+    let (n, c, h, w) = x.size4().expect("upfirdn2d expects an NCHW tensor");
+    // Zero insertion through a reshape keeps the graph cheap and twice differentiable.
+    let mut y = if up > 1 {
+        x.reshape([n, c, h, 1, w, 1])
+            .constant_pad_nd([0, up - 1, 0, 0, 0, up - 1])
+            .reshape([n * c, 1, h * up, w * up])
+    } else {
+        x.reshape([n * c, 1, h, w])
+    };
+    // Negative pads crop, as in StyleGAN2.
+    y = y.constant_pad_nd([pad[0], pad[1], pad[2], pad[3]]);
+    let k = f.len() as i64;
+    let axis_gain = gain.sqrt();
+    // Reversed taps turn torch's correlation into a convolution.
+    let taps: Vec<f32> = f.iter().rev().map(|t| (t * axis_gain) as f32).collect();
+    let taps = Tensor::from_slice(&taps)
+        .to_kind(x.kind())
+        .to_device(x.device());
+    // Folding channels into the batch makes this a single-channel filter, so one small
+    // kernel serves every channel.
+    y = y.conv2d(
+        &taps.reshape([1, 1, 1, k]),
+        None::<Tensor>,
+        [1, down],
+        [0, 0],
+        [1, 1],
+        1,
+    );
+    y = y.conv2d(
+        &taps.reshape([1, 1, k, 1]),
+        None::<Tensor>,
+        [down, 1],
+        [0, 0],
+        [1, 1],
+        1,
+    );
+    let (_, _, oh, ow) = y.size4().unwrap();
+    y.reshape([n, c, oh, ow])
+}
+
+/// Doubles the resolution with the normalised [1,3,3,1] filter (gain 4 restores the
+/// energy the zero insertion removes).
+pub fn upsample2d(x: &Tensor) -> Tensor {
+    let f = normalised(&FIR_TAPS);
+    let k = f.len() as i64;
+    let (p0, p1) = ((k + 2 - 1) / 2, (k - 2) / 2);
+    upfirdn2d(x, &f, 2, 1, [p0, p1, p0, p1], 4.0)
+}
+
+/// Halves the resolution with the normalised [1,3,3,1] filter.
+pub fn downsample2d(x: &Tensor) -> Tensor {
+    let f = normalised(&FIR_TAPS);
+    let k = f.len() as i64;
+    let (p0, p1) = ((k - 2 + 1) / 2, (k - 2) / 2);
+    upfirdn2d(x, &f, 1, 2, [p0, p1, p0, p1], 1.0)
+}
+
+/// 2-D convolution of `x` with `w` (O, I/groups, k, k), with optional FIR up- or
+/// downsampling by 2, keeping "same" resolution semantics (out = in * up / down).
+///
+/// Upsampling is StyleGAN2's: a stride-2 transposed convolution followed by the FIR
+/// filter, which is cheaper than zero insertion plus a full convolution and avoids the
+/// checkerboard a bare transposed convolution leaves. Downsampling filters first, then
+/// convolves with stride 2. 1x1 kernels resample on the cheaper side of the convolution.
+pub fn conv2d_resample(x: &Tensor, w: &Tensor, up: i64, down: i64, groups: i64) -> Tensor {
+    assert!(
+        up == 1 || down == 1,
+        "conv2d_resample: up and down together are not used"
+    );
+    let (out_ch, in_per_group, kh, kw) = w.size4().expect("conv2d_resample: OIHW weight");
+    assert_eq!(kh, kw, "conv2d_resample: square kernels only");
+    let k = kw;
+    let padding = k / 2;
+    let f = normalised(&FIR_TAPS);
+    let fw = f.len() as i64;
+    let (mut p0, mut p1) = (padding, padding);
+    if up > 1 {
+        p0 += (fw + up - 1) / 2;
+        p1 += (fw - up) / 2;
+    }
+    if down > 1 {
+        p0 += (fw - down + 1) / 2;
+        p1 += (fw - down) / 2;
+    }
+    let conv = |x: &Tensor, stride: i64, pad: i64| {
+        x.conv2d(
+            w,
+            None::<Tensor>,
+            [stride, stride],
+            [pad, pad],
+            [1, 1],
+            groups,
+        )
+    };
+
+    if up == 1 && down == 1 {
+        return conv(x, 1, padding);
+    }
+    if k == 1 && down > 1 {
+        let x = upfirdn2d(x, &f, 1, down, [p0, p1, p0, p1], 1.0);
+        return conv(&x, 1, 0);
+    }
+    if k == 1 && up > 1 {
+        let x = conv(x, 1, 0);
+        return upfirdn2d(&x, &f, up, 1, [p0, p1, p0, p1], (up * up) as f64);
+    }
+    if down > 1 {
+        let x = upfirdn2d(x, &f, 1, 1, [p0, p1, p0, p1], 1.0);
+        return conv(&x, down, 0);
+    }
+    // Transposed convolution takes (I, O/groups, k, k) per group.
+    let wt = if groups == 1 {
+        w.transpose(0, 1)
+    } else {
+        w.reshape([groups, out_ch / groups, in_per_group, k, k])
+            .transpose(1, 2)
+            .reshape([groups * in_per_group, out_ch / groups, k, k])
+    };
+    let p0 = p0 - (k - 1);
+    let p1 = p1 - (k - up);
+    let pt = (-p0).min(-p1).max(0);
+    let x = x.conv_transpose2d(
+        &wt,
+        None::<Tensor>,
+        [up, up],
+        [pt, pt],
+        [0, 0],
+        groups,
+        [1, 1],
+    );
+    upfirdn2d(
+        &x,
+        &f,
+        1,
+        1,
+        [p0 + pt, p1 + pt, p0 + pt, p1 + pt],
+        (up * up) as f64,
+    )
+}
+
+/// Bilinear resize (half-pixel centres) that low-pass filters when it shrinks, like
+/// `F.interpolate(..., mode="bilinear", antialias=True)`; identity when sizes match.
+pub fn resize_bilinear_aa(x: &Tensor, size: i64) -> Tensor {
+    let (_, _, h, w) = x.size4().expect("resize expects an NCHW tensor");
+    if h == size && w == size {
+        return x.shallow_clone();
+    }
+    x.internal_upsample_bilinear2d_aa([size, size], false, None, None)
+}
