@@ -53,6 +53,30 @@ impl NeuralField {
     pub fn alpha(&self) -> Tensor {
         self.log_alpha.exp()
     }
+
+    /// σ, d and f at canonical points (M, 3) with body SDF d_o (M,), from one body's
+    /// tri-plane (1, 3, C, R, R).
+    pub fn decode(
+        &self,
+        context: &BodyContext,
+        planes: &Tensor,
+        canonical: &Tensor,
+        body_sdf: &Tensor,
+    ) -> (Tensor, Tensor, Tensor) {
+        let in_box = context.canonical.bounding_box.to_box(canonical);
+        let triplane = sample_triplane(planes, &in_box.unsqueeze(0)).squeeze_dim(0);
+        let (sigma, sdf) = match self.cfg.geometry {
+            GeometryMode::Sdf => {
+                let sdf = body_sdf + self.sdf.forward(&triplane, body_sdf);
+                (sdf_density(&sdf, &self.alpha()), sdf)
+            }
+            GeometryMode::Density => {
+                let raw = self.sdf.forward(&triplane, &body_sdf.zeros_like());
+                (raw.softplus(), raw)
+            }
+        };
+        (sigma, sdf, self.colour.forward(&triplane))
+    }
 }
 
 /// How to render.
@@ -138,7 +162,7 @@ pub fn render(
     let mut opacities = Vec::new();
     let mut samples = Vec::new();
     let rays = r * r;
-    let chunk = (options.ray_chunk.max(1) as i64).min(rays);
+    let chunk = options.ray_chunk.clamp(1, rays as usize) as i64;
     for b in 0..bodies.batch_size() {
         let (lo, hi) = bodies.box_tensors(b, cfg.ray_box_margin, cameras.device());
         let mut body_features = Vec::new();
@@ -260,6 +284,126 @@ pub fn render(
         samples,
         timings,
     })
+}
+
+/// The field's values at samples of one body.
+pub struct FieldValues {
+    pub sigma: Tensor,
+    /// d (in the density ablation the raw density output).
+    pub sdf: Tensor,
+    /// f, (M, feature_channels) in [0, 1].
+    pub colour: Tensor,
+    pub body_sdf: Tensor,
+    pub deformation: Tensor,
+    /// x̄ in canonical space (metres).
+    pub canonical: Tensor,
+}
+
+/// The field at observation-space samples `x` (M, 3) of body `b`, whose nearest vertices
+/// and closest surface points were looked up already.
+#[allow(clippy::too_many_arguments)]
+fn field_values(
+    field: &NeuralField,
+    context: &BodyContext,
+    bodies: &PosedBodies,
+    b: usize,
+    planes: &Tensor,
+    w: &Tensor,
+    body_vectors: &Tensor,
+    x: &Tensor,
+    lookup: &NearestVertices,
+    closest: &ClosestSurface,
+    timings: &mut RenderTimings,
+) -> FieldValues {
+    let started = Instant::now();
+    let body_sdf = closest.body_sdf(x);
+    timings.body_sdf += started.elapsed();
+    let started = Instant::now();
+    let (weights, offsets) =
+        lookup.skinning(&context.model.weights, &bodies.rest_offsets.get(b as i64));
+    let transforms = bodies.output.transforms.narrow(0, b as i64, 1);
+    let canonical_lbs = inverse_lbs_to_canonical(
+        x,
+        &weights,
+        &offsets,
+        &transforms,
+        &context.canonical.transforms,
+    );
+    let deformation = match &field.deformation {
+        Some(net) => net.forward(
+            x,
+            &w.get(b as i64),
+            &body_vectors.get(b as i64).to_kind(Kind::Float),
+        ),
+        None => x.zeros_like(),
+    };
+    let canonical = &canonical_lbs + &deformation;
+    timings.canonical_mapping += started.elapsed();
+    let started = Instant::now();
+    let (sigma, sdf, colour) = field.decode(
+        context,
+        &planes.narrow(0, b as i64, 1),
+        &canonical,
+        &body_sdf,
+    );
+    timings.mlps += started.elapsed();
+    FieldValues {
+        sigma,
+        sdf,
+        colour,
+        body_sdf,
+        deformation,
+        canonical,
+    }
+}
+
+/// The points as a tensor `x` (M, 3) (a leaf requiring gradients with
+/// `requires_grad`), d (M,) and f (M, C) of body `b` at observation-space `points`, e.g.
+/// a grid for mesh extraction. No culling: every point is evaluated.
+#[allow(clippy::too_many_arguments)]
+pub fn field_at_points(
+    field: &NeuralField,
+    context: &BodyContext,
+    bodies: &PosedBodies,
+    b: usize,
+    planes: &Tensor,
+    w: &Tensor,
+    body_vectors: &Tensor,
+    points: &[Vec3],
+    requires_grad: bool,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    let lookup = NearestVertices::find(&bodies.trees[b], points, field.cfg.knn_k, None)?;
+    let closest = ClosestSurface::find(&bodies.bvhs[b], points)?;
+    let x = points_tensor(points, planes.device()).set_requires_grad(requires_grad);
+    let values = field_values(
+        field,
+        context,
+        bodies,
+        b,
+        planes,
+        w,
+        body_vectors,
+        &x,
+        &lookup,
+        &closest,
+        &mut RenderTimings::default(),
+    );
+    Ok((x, values.sdf, values.colour))
+}
+
+/// d and f at points given directly in canonical space (the canonical avatar), with
+/// the canonical body's SDF as d_o. `planes` is one body's (1, 3, C, R, R).
+pub fn canonical_field_at_points(
+    field: &NeuralField,
+    context: &BodyContext,
+    planes: &Tensor,
+    points: &[Vec3],
+) -> Result<(Tensor, Tensor)> {
+    let closest = ClosestSurface::find(&context.canonical_bvh, points)?;
+    let x = points_tensor(points, planes.device());
+    let body_sdf = closest.body_sdf(&x);
+    let (_, sdf, colour) = field.decode(context, planes, &x, &body_sdf);
+    Ok((sdf, colour))
 }
 
 /// Per-ray near/far narrowed to where the ray passes within `radius` of a body vertex:
@@ -407,52 +551,33 @@ fn evaluate_samples(
             }),
         });
     }
-    let started = Instant::now();
     let x = points_tensor(&kept_points, device);
     let x = if options.sample_data {
         x.set_requires_grad(true)
     } else {
         x
     };
-    let body_sdf = closest.body_sdf(&x);
-    timings.body_sdf += started.elapsed();
-    let started = Instant::now();
-    let (weights, offsets) =
-        lookup.skinning(&context.model.weights, &bodies.rest_offsets.get(b as i64));
-    let transforms = bodies.output.transforms.narrow(0, b as i64, 1);
-    let canonical_lbs = inverse_lbs_to_canonical(
+    let values = field_values(
+        field,
+        context,
+        bodies,
+        b,
+        planes,
+        w,
+        body_vectors,
         &x,
-        &weights,
-        &offsets,
-        &transforms,
-        &context.canonical.transforms,
+        &lookup,
+        &closest,
+        timings,
     );
-    let deformation = match &field.deformation {
-        Some(net) => net.forward(
-            &x,
-            &w.get(b as i64),
-            &body_vectors.get(b as i64).to_kind(Kind::Float),
-        ),
-        None => x.zeros_like(),
-    };
-    let canonical = &canonical_lbs + &deformation;
-    timings.canonical_mapping += started.elapsed();
-    let started = Instant::now();
-    let in_box = context.canonical.bounding_box.to_box(&canonical);
-    let triplane =
-        sample_triplane(&planes.narrow(0, b as i64, 1), &in_box.unsqueeze(0)).squeeze_dim(0);
-    let (sigma, sdf) = match cfg.geometry {
-        GeometryMode::Sdf => {
-            let sdf = &body_sdf + field.sdf.forward(&triplane, &body_sdf);
-            (sdf_density(&sdf, &field.alpha()), sdf)
-        }
-        GeometryMode::Density => {
-            let raw = field.sdf.forward(&triplane, &body_sdf.zeros_like());
-            (raw.softplus(), raw)
-        }
-    };
-    let colour = field.colour.forward(&triplane);
-    timings.mlps += started.elapsed();
+    let FieldValues {
+        sigma,
+        sdf,
+        colour,
+        body_sdf,
+        deformation,
+        canonical,
+    } = values;
     let index = Tensor::from_slice(&sample_index).to_device(device);
     sigma_all = sigma_all.index_put(&[Some(&index)], &sigma, false);
     features_all = features_all.index_put(&[Some(&index)], &colour, false);

@@ -23,6 +23,10 @@ struct Cli {
 enum Command {
     /// Pose and shape a body model; write its mesh (and renders, to a folder).
     Body(BodyArgs),
+    /// Avatars of several seeds from many views: a PNG grid and turntable GIFs.
+    Generate(GenerateArgs),
+    /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
+    Mesh(MeshArgs),
     /// The end-to-end demo `make demo` runs.
     Demo {
         #[arg(long, default_value = "demo")]
@@ -59,6 +63,83 @@ struct BodyArgs {
     out: PathBuf,
 }
 
+/// Where the generator comes from.
+#[derive(clap::Args)]
+struct ModelSource {
+    /// A checkpoint written by `avatargen train` (or `GeneratorModel::save`).
+    #[arg(long, required_unless_present = "random_init")]
+    checkpoint: Option<PathBuf>,
+    /// Untrained weights of --config instead of a checkpoint (for trying the pipeline).
+    #[arg(long)]
+    random_init: bool,
+    /// `tiny`, `paper` or a config JSON (with --random-init).
+    #[arg(long, default_value = "tiny")]
+    config: String,
+}
+
+impl ModelSource {
+    fn load(&self) -> Result<avatargen::model::GeneratorModel> {
+        let device = tch::Device::cuda_if_available();
+        match &self.checkpoint {
+            Some(path) => avatargen::model::GeneratorModel::load(path, device),
+            None => avatargen::model::GeneratorModel::random_init(
+                &avatargen::config::Config::named(&self.config)?,
+                0,
+                device,
+            ),
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct GenerateArgs {
+    #[command(flatten)]
+    model: ModelSource,
+    /// Seeds: `0-7`, `3` or `1,4,9`.
+    #[arg(long, default_value = "0-3")]
+    seeds: String,
+    #[arg(long, default_value_t = 8)]
+    views: usize,
+    /// Frames of each seed's turntable GIF (0 for none).
+    #[arg(long, default_value_t = 24)]
+    gif_frames: usize,
+    /// JSON pose file (default: the A-pose).
+    #[arg(long)]
+    pose: Option<PathBuf>,
+    #[arg(long, default_value_t = 0.7)]
+    truncation: f64,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct MeshArgs {
+    #[command(flatten)]
+    model: ModelSource,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// JSON pose file (default: the A-pose).
+    #[arg(long, conflicts_with = "canonical")]
+    pose: Option<PathBuf>,
+    /// Extract the canonical (Da-pose, zero-shape) avatar.
+    #[arg(long)]
+    canonical: bool,
+    #[arg(long, default_value_t = 256)]
+    resolution: usize,
+    #[arg(long, default_value_t = 0.7)]
+    truncation: f64,
+    /// .glb, .ply or .obj
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn pose_or_a_pose(path: &Option<PathBuf>) -> Result<BodyPose> {
+    match path {
+        Some(p) => Ok(BodyPose::from_json_file(p)?),
+        None => avatargen::demo::load_asset_pose("a_pose"),
+    }
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -68,6 +149,42 @@ fn main() -> Result<()> {
         .init();
     match Cli::parse().command {
         Command::Body(args) => body(args),
+        Command::Generate(args) => {
+            let model = args.model.load()?;
+            let request = avatargen::generate::GenerateRequest {
+                seeds: avatargen::generate::parse_seeds(&args.seeds)?,
+                views: args.views,
+                pose: pose_or_a_pose(&args.pose)?,
+                truncation: args.truncation,
+                gif_frames: args.gif_frames,
+                out: args.out,
+            };
+            avatargen::generate::run(&model, &request)
+        }
+        Command::Mesh(args) => {
+            let model = args.model.load()?;
+            let space = if args.canonical {
+                avatargen::mesh_export::MeshSpace::Canonical
+            } else {
+                avatargen::mesh_export::MeshSpace::Posed(pose_or_a_pose(&args.pose)?)
+            };
+            let mesh = avatargen::mesh_export::extract(
+                &model,
+                args.seed,
+                &space,
+                args.resolution,
+                args.truncation,
+            )?;
+            avatargen_geometry::io::write_mesh(&args.out, &mesh)
+                .with_context(|| format!("cannot write {}", args.out.display()))?;
+            eprintln!(
+                "wrote {} ({} vertices, {} triangles)",
+                args.out.display(),
+                mesh.positions.len(),
+                mesh.triangles.len()
+            );
+            Ok(())
+        }
         Command::Demo {
             out,
             views,
