@@ -2,6 +2,7 @@
 //! `shared/paper/avatargen.tex`, map in `DESIGN.md`).
 
 pub mod atomic;
+pub mod bench;
 pub mod body_sdf;
 pub mod canonical;
 pub mod checkpoint;

@@ -27,6 +27,11 @@ enum Command {
     Generate(GenerateArgs),
     /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
     Mesh(MeshArgs),
+    /// Benchmarks: `generator` (time per image by stage), `geometry` (queries/s).
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
     /// The end-to-end demo `make demo` runs.
     Demo {
         #[arg(long, default_value = "demo")]
@@ -61,6 +66,19 @@ struct BodyArgs {
     /// A mesh file (.obj, .ply, .glb) or a folder for body.glb plus renders.
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Forward and forward+backward time per image of the tiny and paper generators.
+    Generator {
+        /// Timed repeats per measurement (medians are reported).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Also time the full paper config (final 512²), not only EG3D's sizes.
+        #[arg(long)]
+        full: bool,
+    },
 }
 
 /// Where the generator comes from.
@@ -185,6 +203,26 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
+        Command::Bench { what } => match what {
+            BenchWhat::Generator { repeats, full } => {
+                let device = tch::Device::cuda_if_available();
+                let mut configs = vec![
+                    avatargen::config::Config::tiny(),
+                    avatargen::bench::paper_at_128(),
+                ];
+                if full {
+                    configs.push(avatargen::config::Config::paper());
+                }
+                let mut rows = Vec::new();
+                for config in &configs {
+                    eprintln!("timing {} ...", config.name);
+                    rows.push(avatargen::bench::bench_generator(config, repeats, device)?);
+                }
+                println!("generator, batch 1, on {device:?} (medians of {repeats}):");
+                avatargen::bench::print_generator_table(&rows);
+                Ok(())
+            }
+        },
         Command::Demo {
             out,
             views,

@@ -1,0 +1,130 @@
+//! `avatargen bench generator`: forward and forward+backward time per image, split by
+//! stage, so we see where the time goes.
+
+use crate::config::Config;
+use crate::generator::{GenerateOptions, GeneratorInput, GeneratorTimings};
+use crate::model::{latent, portrait_camera, GeneratorModel};
+use crate::posed_body::PosedBodies;
+use anyhow::Result;
+use std::time::{Duration, Instant};
+use tch::{Device, Kind, Tensor};
+
+#[derive(Debug, Clone)]
+pub struct GeneratorBench {
+    pub name: String,
+    pub forward: Duration,
+    pub forward_backward: Duration,
+    pub stages: GeneratorTimings,
+    pub evaluated_fraction: f64,
+}
+
+/// The paper's generator at EG3D's benchmark sizes (neural rendering 64², final 128²),
+/// for comparing with EG3D's own numbers.
+pub fn paper_at_128() -> Config {
+    let mut c = Config::paper();
+    c.name = "paper@128".into();
+    c.generator.neural_resolution_final = 64;
+    c.generator.image_resolution = 128;
+    c
+}
+
+fn median(mut v: Vec<Duration>) -> Duration {
+    v.sort();
+    v[v.len() / 2]
+}
+
+/// Times `repeats` forward passes (inference options, but random noise) and
+/// forward+backward passes (training options) of batch 1, reporting medians.
+pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Result<GeneratorBench> {
+    let model = GeneratorModel::random_init(config, 0, device)?;
+    let pose = crate::demo::load_asset_pose("walk")?;
+    let body = Tensor::from_slice(&pose.to_vector())
+        .view([1, -1])
+        .to_device(device);
+    let bodies = PosedBodies::new(&model.context, &body)?;
+    let camera = Tensor::from_slice(&portrait_camera(bodies.bounds[0], 0.5)?.to_label())
+        .view([1, 25])
+        .to_device(device);
+    let input = GeneratorInput {
+        z: latent(0, config.generator.z_dim)
+            .view([1, -1])
+            .to_device(device),
+        conditioning_camera: camera.shallow_clone(),
+        render_camera: camera,
+        body,
+    };
+    let resolution = config.generator.neural_resolution as i64;
+    let mut forward = Vec::new();
+    let mut stages = Vec::new();
+    let mut evaluated = 0.0;
+    for _ in 0..repeats.max(1) + 1 {
+        let mut options = GenerateOptions::inference(config, 1.0);
+        options.neural_resolution = resolution;
+        let started = Instant::now();
+        let out = tch::no_grad(|| model.generator.forward(&model.context, &input, &options))?;
+        let _ = out.image.sum(Kind::Float).double_value(&[]);
+        forward.push(started.elapsed());
+        stages.push(out.timings);
+        evaluated = out.timings.render.evaluated_samples as f64
+            / out.timings.render.total_samples.max(1) as f64;
+    }
+    let mut both = Vec::new();
+    for _ in 0..repeats.max(1) + 1 {
+        let options = GenerateOptions::training(config, resolution);
+        let started = Instant::now();
+        let out = model.generator.forward(&model.context, &input, &options)?;
+        let samples = out.samples.as_ref().expect("training options keep samples");
+        let loss = out.image.mean(Kind::Float) + samples.sdf.abs().mean(Kind::Float);
+        loss.backward();
+        both.push(started.elapsed());
+    }
+    // The first pass of each kind warms allocators and caches; it does not count.
+    forward.remove(0);
+    both.remove(0);
+    stages.remove(0);
+    let middle = stages.len() / 2;
+    Ok(GeneratorBench {
+        name: config.name.clone(),
+        forward: median(forward),
+        forward_backward: median(both),
+        stages: stages[middle],
+        evaluated_fraction: evaluated,
+    })
+}
+
+pub fn print_generator_table(rows: &[GeneratorBench]) {
+    println!(
+        "{:<10} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>6}",
+        "config",
+        "fwd s",
+        "fwd+bwd s",
+        "mapping",
+        "synth",
+        "posing",
+        "canon",
+        "bodySDF",
+        "MLPs",
+        "integr",
+        "superres",
+        "eval%"
+    );
+    for r in rows {
+        let s = &r.stages;
+        let ms = |d: Duration| format!("{:.0}ms", d.as_secs_f64() * 1e3);
+        println!(
+            "{:<10} {:>9.3} {:>9.3} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>5.1}%",
+            r.name,
+            r.forward.as_secs_f64(),
+            r.forward_backward.as_secs_f64(),
+            ms(s.mapping),
+            ms(s.synthesis),
+            ms(s.posing),
+            ms(s.render.canonical_mapping),
+            ms(s.render.body_sdf),
+            ms(s.render.mlps),
+            ms(s.render.integration),
+            ms(s.superres),
+            100.0 * r.evaluated_fraction
+        );
+    }
+}
