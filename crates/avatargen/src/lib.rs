@@ -15,6 +15,7 @@ pub mod discriminator;
 pub mod generate;
 pub mod generator;
 pub mod image_io;
+pub mod losses;
 pub mod mesh_export;
 pub mod model;
 pub mod posed_body;

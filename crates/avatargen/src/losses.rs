@@ -1,0 +1,168 @@
+//! The training losses of the paper (sec. 3.4 and appendix), each a function of its own;
+//! their weights live in `LossConfig`.
+
+use tch::{Kind, Tensor};
+
+/// Non-saturating logistic loss of the generator: softplus(−D(G(z))), mean over the batch.
+pub fn generator_adversarial(fake_logits: &Tensor) -> Tensor {
+    (-fake_logits).softplus().mean(fake_logits.kind())
+}
+
+/// Logistic loss of the discriminator: softplus(D(G(z))) + softplus(−D(x)).
+pub fn discriminator_adversarial(real_logits: &Tensor, fake_logits: &Tensor) -> Tensor {
+    fake_logits.softplus().mean(fake_logits.kind())
+        + (-real_logits).softplus().mean(real_logits.kind())
+}
+
+/// R1: E‖∇ₓ D(x)‖² on real inputs (every input tensor the discriminator saw, e.g. the
+/// image, its raw twin and the face crop). The gradient keeps its graph, so the penalty
+/// trains the discriminator (second-order autograd). Multiply by γ/2 (and by the lazy
+/// interval) outside.
+pub fn r1_penalty(real_logits: &Tensor, real_inputs: &[&Tensor]) -> Tensor {
+    let kind = real_logits.kind();
+    let grads = Tensor::run_backward(&[real_logits.sum(kind)], real_inputs, true, true);
+    let batch = real_logits.size()[0];
+    grads
+        .iter()
+        .map(|g| g.square().view([batch, -1]).sum_dim_intlist(1, false, kind))
+        .reduce(|a, b| a + b)
+        .expect("at least one input")
+        .mean(kind)
+}
+
+/// Eikonal: mean (‖∇ₓ d‖ − 1)² at the samples, with the gradient kept for training.
+pub fn eikonal(sdf: &Tensor, points: &Tensor) -> Tensor {
+    if sdf.numel() == 0 {
+        return Tensor::zeros([], (Kind::Float, sdf.device()));
+    }
+    let kind = sdf.kind();
+    let grad = Tensor::run_backward(&[sdf.sum(kind)], &[points], true, true).remove(0);
+    let norm = (grad.square().sum_dim_intlist(-1, false, kind) + 1e-12).sqrt();
+    (norm - 1.0).square().mean(kind)
+}
+
+/// Minimal surface: mean exp(−k |d|) (k = 100 in the paper).
+pub fn minimal_surface(sdf: &Tensor, sharpness: f64) -> Tensor {
+    mean_or_zero(&(sdf.abs() * -sharpness).exp())
+}
+
+/// Deformation regulariser: mean ‖Δx̄‖.
+pub fn deformation(delta: &Tensor) -> Tensor {
+    if delta.numel() == 0 {
+        return Tensor::zeros([], (Kind::Float, delta.device()));
+    }
+    mean_or_zero(&(delta.square().sum_dim_intlist(-1, false, delta.kind()) + 1e-12).sqrt())
+}
+
+/// Body-SDF prior: mean w(x) |d − d_o| with w = exp(−d_o²/κ), so the prior holds near
+/// the body and lets go further out (hair, loose clothes).
+pub fn sdf_prior(sdf: &Tensor, body_sdf: &Tensor, kappa: f64) -> Tensor {
+    let weight = (-(body_sdf.detach().square() / kappa)).exp();
+    mean_or_zero(&(weight * (sdf - body_sdf).abs()))
+}
+
+fn mean_or_zero(t: &Tensor) -> Tensor {
+    if t.numel() == 0 {
+        Tensor::zeros([], (Kind::Float, t.device()))
+    } else {
+        t.mean(t.kind())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    fn t(v: &[f64]) -> Tensor {
+        Tensor::from_slice(v).to_kind(Kind::Double)
+    }
+
+    fn close(a: &Tensor, b: f64) {
+        let a = a.double_value(&[]);
+        assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    }
+
+    #[test]
+    fn adversarial_losses_by_hand() {
+        let sp = |x: f64| (1.0 + x.exp()).ln();
+        close(
+            &generator_adversarial(&t(&[0.5, -1.0])),
+            (sp(-0.5) + sp(1.0)) / 2.0,
+        );
+        close(
+            &discriminator_adversarial(&t(&[2.0]), &t(&[-0.3, 0.7])),
+            (sp(-0.3) + sp(0.7)) / 2.0 + sp(-2.0),
+        );
+    }
+
+    #[test]
+    fn geometry_losses_by_hand() {
+        close(
+            &minimal_surface(&t(&[0.0, 0.01, -0.02]), 100.0),
+            (1.0 + (-1.0f64).exp() + (-2.0f64).exp()) / 3.0,
+        );
+        let delta = t(&[3.0, 4.0, 0.0, 0.0, 0.0, 1.0]).view([2, 3]);
+        close(&deformation(&delta), (5.0 + 1.0) / 2.0);
+        let d = t(&[0.1, -0.2]);
+        let d_o = t(&[0.0, -0.1]);
+        let kappa = 0.01;
+        let expected = (1.0 * 0.1 + (-0.01f64 / kappa).exp() * 0.1) / 2.0;
+        close(&sdf_prior(&d, &d_o, kappa), expected);
+    }
+
+    #[test]
+    fn eikonal_is_zero_for_a_true_distance_and_known_otherwise() {
+        let x = Tensor::from_slice(&[0.3, 0.4, 0.0, 1.0, 2.0, 2.0])
+            .to_kind(Kind::Double)
+            .view([2, 3])
+            .set_requires_grad(true);
+        let distance = (x.square().sum_dim_intlist(-1, false, Kind::Double)).sqrt() - 1.0;
+        close(&eikonal(&distance, &x), 0.0);
+        // d = 2 |x|: gradient norm 2 everywhere, penalty (2 − 1)² = 1.
+        close(&eikonal(&(distance * 2.0), &x), 1.0);
+    }
+
+    #[test]
+    fn r1_matches_finite_differences_of_a_small_discriminator() {
+        tch::manual_seed(0);
+        // D(x) = Σ tanh(W x) · v, a tiny network with a known input gradient.
+        let w = Tensor::randn([4, 6], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+        let v = Tensor::randn([4], (Kind::Double, Device::Cpu));
+        let d = |x: &Tensor, w: &Tensor| x.matmul(&w.transpose(0, 1)).tanh().matmul(&v);
+        let x = Tensor::randn([3, 6], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+        let penalty = r1_penalty(&d(&x, &w), &[&x]);
+        // Value by finite differences of D in x.
+        let eps = 1e-6;
+        let mut expected = 0.0;
+        for b in 0..3 {
+            for i in 0..6 {
+                let bump = |s: f64| {
+                    let xs = x.detach().copy();
+                    let _ = xs.get(b).get(i).f_add_scalar_(s * eps).unwrap();
+                    d(&xs, &w.detach()).get(b).double_value(&[])
+                };
+                let g = (bump(1.0) - bump(-1.0)) / (2.0 * eps);
+                expected += g * g;
+            }
+        }
+        expected /= 3.0;
+        assert!((penalty.double_value(&[]) - expected).abs() < 1e-6 * (1.0 + expected));
+        // Its gradient with respect to the weights, against finite differences of R1.
+        let grad = Tensor::run_backward(&[&penalty], &[&w], false, false).remove(0);
+        for (r, c) in [(0, 0), (2, 3), (3, 5)] {
+            let at = |s: f64| {
+                let ws = w.detach().copy();
+                let _ = ws.get(r).get(c).f_add_scalar_(s * 1e-5).unwrap();
+                let xs = x.detach().set_requires_grad(true);
+                r1_penalty(&d(&xs, &ws), &[&xs]).double_value(&[])
+            };
+            let numeric = (at(1.0) - at(-1.0)) / 2e-5;
+            let analytic = grad.double_value(&[r, c]);
+            assert!(
+                (numeric - analytic).abs() < 1e-5 * (1.0 + numeric.abs()),
+                "{numeric} vs {analytic}"
+            );
+        }
+    }
+}
