@@ -86,6 +86,66 @@ pub struct LossConfig {
     pub prior_kappa: f64,
 }
 
+/// Optimisation and discriminator settings (paper appendix; EG3D where it is silent).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub batch_size: usize,
+    pub lr_generator: f64,
+    pub lr_discriminator: f64,
+    pub adam_betas: [f64; 2],
+    /// Half-life of the generator EMA in thousands of images.
+    pub ema_kimg: f64,
+    /// Neural rendering grows from `neural_resolution` to `neural_resolution_final` here.
+    pub growth_kimg: f64,
+    /// Probability that the render camera and body differ from the conditioning ones.
+    pub swap_probability: f64,
+    pub flip: bool,
+    pub face_discriminator: bool,
+    pub disc_channel_base: usize,
+    pub disc_channel_max: usize,
+    pub disc_mapping_layers: usize,
+    pub snapshot_kimg: f64,
+}
+
+impl TrainConfig {
+    pub fn paper() -> Self {
+        TrainConfig {
+            batch_size: 16,
+            lr_generator: 2.5e-3,
+            lr_discriminator: 2e-3,
+            adam_betas: [0.0, 0.99],
+            ema_kimg: 5.0,
+            growth_kimg: 2000.0,
+            swap_probability: 0.5,
+            flip: true,
+            face_discriminator: true,
+            disc_channel_base: 32768,
+            disc_channel_max: 512,
+            disc_mapping_layers: 8,
+            snapshot_kimg: 200.0,
+        }
+    }
+
+    pub fn tiny() -> Self {
+        TrainConfig {
+            batch_size: 8,
+            ema_kimg: 0.5,
+            growth_kimg: 0.0,
+            disc_channel_base: 4096,
+            disc_channel_max: 128,
+            disc_mapping_layers: 2,
+            snapshot_kimg: 1.0,
+            ..TrainConfig::paper()
+        }
+    }
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig::paper()
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Config {
     pub name: String,
@@ -93,6 +153,8 @@ pub struct Config {
     pub body_model: String,
     pub generator: GeneratorConfig,
     pub loss: LossConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
 }
 
 impl Config {
@@ -130,6 +192,7 @@ impl Config {
                 background: 1.0,
             },
             loss: LossConfig::paper(),
+            train: TrainConfig::paper(),
         }
     }
 
@@ -155,6 +218,7 @@ impl Config {
         g.deformation_hidden = 64;
         g.deformation_layers = 3;
         g.deformation_frequencies = 4;
+        c.train = TrainConfig::tiny();
         c
     }
 

@@ -1,6 +1,7 @@
 //! AvatarGen: a 3D-aware GAN of animatable clothed humans (paper in
 //! `shared/paper/avatargen.tex`, map in `DESIGN.md`).
 
+pub mod adam;
 pub mod atomic;
 pub mod bench;
 pub mod body_sdf;
@@ -23,5 +24,6 @@ pub mod preview;
 pub mod rays;
 pub mod renderer;
 pub mod stylegan;
+pub mod train;
 pub mod triplane;
 pub mod volume;

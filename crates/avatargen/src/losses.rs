@@ -31,12 +31,18 @@ pub fn r1_penalty(real_logits: &Tensor, real_inputs: &[&Tensor]) -> Tensor {
 }
 
 /// Eikonal: mean (‖∇ₓ d‖ − 1)² at the samples, with the gradient kept for training.
-pub fn eikonal(sdf: &Tensor, points: &Tensor) -> Tensor {
-    if sdf.numel() == 0 {
+/// `points` are the leaf tensors d was computed from (each row's d depends on its own
+/// row only), in the order of d's rows.
+pub fn eikonal(sdf: &Tensor, points: &[Tensor]) -> Tensor {
+    if sdf.numel() == 0 || points.is_empty() {
         return Tensor::zeros([], (Kind::Float, sdf.device()));
     }
     let kind = sdf.kind();
-    let grad = Tensor::run_backward(&[sdf.sum(kind)], &[points], true, true).remove(0);
+    let leaves: Vec<&Tensor> = points.iter().collect();
+    let grad = Tensor::cat(
+        &Tensor::run_backward(&[sdf.sum(kind)], &leaves, true, true),
+        0,
+    );
     let norm = (grad.square().sum_dim_intlist(-1, false, kind) + 1e-12).sqrt();
     (norm - 1.0).square().mean(kind)
 }
@@ -118,9 +124,9 @@ mod tests {
             .view([2, 3])
             .set_requires_grad(true);
         let distance = (x.square().sum_dim_intlist(-1, false, Kind::Double)).sqrt() - 1.0;
-        close(&eikonal(&distance, &x), 0.0);
+        close(&eikonal(&distance, &[x.shallow_clone()]), 0.0);
         // d = 2 |x|: gradient norm 2 everywhere, penalty (2 − 1)² = 1.
-        close(&eikonal(&(distance * 2.0), &x), 1.0);
+        close(&eikonal(&(distance * 2.0), &[x.shallow_clone()]), 1.0);
     }
 
     #[test]

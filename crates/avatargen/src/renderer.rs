@@ -97,8 +97,11 @@ pub struct RenderOptions {
 /// Per-sample values the losses need, over all evaluated samples of the batch.
 #[derive(Debug)]
 pub struct SampleData {
-    /// Observation-space positions (M, 3); leaves requiring gradients.
+    /// Observation-space positions (M, 3), the concatenation of `leaves`.
     pub points: Tensor,
+    /// The per-body (or per-chunk) position tensors the field was evaluated at, leaves
+    /// requiring gradients: differentiate with respect to these (∇ₓd for the eikonal).
+    pub leaves: Vec<Tensor>,
     /// d (M,) (in the density ablation: the raw density output).
     pub sdf: Tensor,
     /// d_o (M,).
@@ -241,6 +244,10 @@ pub fn render(
             .contiguous()
     };
     let samples = options.sample_data.then(|| SampleData {
+        leaves: samples
+            .iter()
+            .flat_map(|s| s.leaves.iter().map(|t| t.shallow_clone()))
+            .collect(),
         points: Tensor::cat(
             &samples
                 .iter()
@@ -544,6 +551,7 @@ fn evaluate_samples(
             features: features_all,
             samples: options.sample_data.then(|| SampleData {
                 points: empty(&[0, 3]),
+                leaves: Vec::new(),
                 sdf: empty(&[0]),
                 body_sdf: empty(&[0]),
                 prior_target: empty(&[0]),
@@ -591,6 +599,7 @@ fn evaluate_samples(
             }
         };
         Some(SampleData {
+            leaves: vec![x.shallow_clone()],
             points: x,
             sdf,
             body_sdf,

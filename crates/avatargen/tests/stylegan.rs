@@ -1,8 +1,12 @@
 //! StyleGAN2 building blocks: brute-force references, shapes of the presets,
 //! truncation, noise, gradients and equalized learning rate.
 
-use avatargen::stylegan::modulated::modulated_conv2d;
-use avatargen::stylegan::upfirdn::{conv2d_resample, downsample2d, normalised, upfirdn2d, upsample2d, FIR_TAPS};
+use avatargen::stylegan::modulated::{
+    modulated_conv2d, modulated_conv2d_batched, modulated_conv2d_grouped,
+};
+use avatargen::stylegan::upfirdn::{
+    conv2d_resample, downsample2d, normalised, upfirdn2d, upsample2d, FIR_TAPS,
+};
 use avatargen::stylegan::*;
 use std::time::Instant;
 use tch::{nn, Device, Kind, Tensor};
@@ -83,11 +87,28 @@ fn upfirdn2d_matches_direct_loops() {
     for f in filters {
         for (up, down, pad, gain) in cases {
             let y = upfirdn2d(&x, f, up, down, pad, gain);
-            let (r, oh, ow) = upfirdn_ref(&xv, (n * c) as usize, h as usize, w as usize, f, up as usize, down as usize, pad, gain);
-            assert_eq!(y.size(), [n, c, oh as i64, ow as i64], "shape for f={f:?} up={up} down={down} pad={pad:?}");
+            let (r, oh, ow) = upfirdn_ref(
+                &xv,
+                (n * c) as usize,
+                h as usize,
+                w as usize,
+                f,
+                up as usize,
+                down as usize,
+                pad,
+                gain,
+            );
+            assert_eq!(
+                y.size(),
+                [n, c, oh as i64, ow as i64],
+                "shape for f={f:?} up={up} down={down} pad={pad:?}"
+            );
             let yv = to_vec(&y);
             for (a, b) in yv.iter().zip(&r) {
-                assert!((a - b).abs() < 1e-5, "f={f:?} up={up} down={down} pad={pad:?}: {a} vs {b}");
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "f={f:?} up={up} down={down} pad={pad:?}: {a} vs {b}"
+                );
             }
         }
     }
@@ -130,7 +151,7 @@ fn conv_resample_aligns_with_fir_resampling() {
 }
 
 #[test]
-fn grouped_modulated_conv_equals_per_sample_loop() {
+fn modulated_conv_equals_per_sample_loop() {
     tch::manual_seed(2);
     let opts = (Kind::Float, Device::Cpu);
     let x = Tensor::randn([3, 4, 8, 8], opts);
@@ -138,16 +159,39 @@ fn grouped_modulated_conv_equals_per_sample_loop() {
     let styles = Tensor::randn([3, 4], opts);
     for demod in [true, false] {
         for up in [1, 2] {
-            let y = modulated_conv2d(&x, &weight, &styles, demod, up);
+            let grouped = modulated_conv2d_grouped(&x, &weight, &styles, demod, up);
+            let batched = modulated_conv2d_batched(&x, &weight, &styles, demod, up);
+            assert!(modulated_conv2d(&x, &weight, &styles, demod, up).equal(&batched));
+            let single = modulated_conv2d(
+                &x.narrow(0, 1, 1),
+                &weight,
+                &styles.narrow(0, 1, 1),
+                demod,
+                up,
+            );
+            assert!(single.equal(&modulated_conv2d_grouped(
+                &x.narrow(0, 1, 1),
+                &weight,
+                &styles.narrow(0, 1, 1),
+                demod,
+                up
+            )));
             for s in 0..3 {
-                let mut w = &weight * styles.get(s).reshape([1, 4, 1, 1]);
-                if demod {
-                    let norm = w.square().sum_dim_intlist([1i64, 2, 3].as_slice(), true, Kind::Float).sqrt();
-                    w = w / norm;
-                }
+                let w = &weight * styles.get(s).reshape([1, 4, 1, 1]);
+                let w = if demod {
+                    let norm = w
+                        .square()
+                        .sum_dim_intlist([1i64, 2, 3].as_slice(), true, Kind::Float)
+                        .sqrt();
+                    w / norm
+                } else {
+                    w
+                };
                 let r = conv2d_resample(&x.narrow(0, s, 1), &w, up, 1, 1);
-                let d = max_abs_diff(&y.narrow(0, s, 1), &r);
-                assert!(d < 1e-4, "demod={demod} up={up} sample {s}: {d}");
+                for (name, y) in [("grouped", &grouped), ("batched", &batched)] {
+                    let d = max_abs_diff(&y.narrow(0, s, 1), &r);
+                    assert!(d < 1e-4, "{name} demod={demod} up={up} sample {s}: {d}");
+                }
             }
         }
     }
@@ -164,7 +208,10 @@ fn demodulated_output_has_unit_variance() {
     // The zero-padded border sees fewer taps; the interior is exactly unit variance
     // in expectation.
     let inner = y.narrow(2, 1, 22).narrow(3, 1, 22);
-    let var = inner.transpose(0, 1).reshape([16, -1]).var_dim(1, true, false);
+    let var = inner
+        .transpose(0, 1)
+        .reshape([16, -1])
+        .var_dim(1, true, false);
     for v in to_vec(&var) {
         assert!((v - 1.0).abs() < 0.15, "per-channel variance {v}");
     }
@@ -174,7 +221,11 @@ fn demodulated_output_has_unit_variance() {
 fn equalized_lr_scales_by_fan_in() {
     tch::manual_seed(4);
     let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = FullyConnectedConfig { lr_multiplier: 0.01, bias_init: 0.5, ..FullyConnectedConfig::new(256, 64) };
+    let cfg = FullyConnectedConfig {
+        lr_multiplier: 0.01,
+        bias_init: 0.5,
+        ..FullyConnectedConfig::new(256, 64)
+    };
     let fc = FullyConnected::new(vs.root() / "fc", &cfg);
     assert!((fc.weight_gain() - 0.01 / 16.0).abs() < 1e-12);
     // Stored at 1 / lr_multiplier scale.
@@ -185,11 +236,19 @@ fn equalized_lr_scales_by_fan_in() {
     assert!(max_abs_diff(&fc.forward(&x), &expect) < 1e-4);
     // The effective bias starts at bias_init.
     let zero = fc.forward(&Tensor::zeros([1, 256], (Kind::Float, Device::Cpu)));
-    assert!(max_abs_diff(&zero, &Tensor::full([1, 64], 0.5, (Kind::Float, Device::Cpu))) < 1e-6);
+    assert!(
+        max_abs_diff(
+            &zero,
+            &Tensor::full([1, 64], 0.5, (Kind::Float, Device::Cpu))
+        ) < 1e-6
+    );
 
     let act = FullyConnected::new(
         vs.root() / "act",
-        &FullyConnectedConfig { activation: Activation::Lrelu, ..FullyConnectedConfig::new(256, 64) },
+        &FullyConnectedConfig {
+            activation: Activation::Lrelu,
+            ..FullyConnectedConfig::new(256, 64)
+        },
     );
     let lin = x.matmul(&(&act.weight / 16.0).tr());
     let expect = lin.maximum(&(&lin * 0.2)) * std::f64::consts::SQRT_2;
@@ -198,17 +257,40 @@ fn equalized_lr_scales_by_fan_in() {
     let conv = Conv2d::new(vs.root() / "conv", &Conv2dConfig::new(8, 4, 3));
     assert!((conv.weight_gain() - 1.0 / (8.0f64 * 9.0).sqrt()).abs() < 1e-12);
     let xi = Tensor::randn([2, 8, 7, 7], (Kind::Float, Device::Cpu));
-    let expect = xi.conv2d(&(&conv.weight * conv.weight_gain()), conv.bias.as_ref(), [1, 1], [1, 1], [1, 1], 1);
+    let expect = xi.conv2d(
+        &(&conv.weight * conv.weight_gain()),
+        conv.bias.as_ref(),
+        [1, 1],
+        [1, 1],
+        [1, 1],
+        1,
+    );
     assert!(max_abs_diff(&conv.forward(&xi), &expect) < 1e-5);
-    let down = Conv2d::new(vs.root() / "down", &Conv2dConfig { down: 2, ..Conv2dConfig::new(8, 4, 3) });
-    assert_eq!(down.forward(&xi.narrow(2, 0, 6).narrow(3, 0, 6)).size(), [2, 4, 3, 3]);
+    let down = Conv2d::new(
+        vs.root() / "down",
+        &Conv2dConfig {
+            down: 2,
+            ..Conv2dConfig::new(8, 4, 3)
+        },
+    );
+    assert_eq!(
+        down.forward(&xi.narrow(2, 0, 6).narrow(3, 0, 6)).size(),
+        [2, 4, 3, 3]
+    );
 }
 
 #[test]
 fn mapping_truncation_and_w_avg() {
     tch::manual_seed(5);
     let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = MappingConfig { z_dim: 16, c_dim: 25, w_dim: 12, num_layers: 3, lr_multiplier: 0.01, w_avg_beta: 0.9 };
+    let cfg = MappingConfig {
+        z_dim: 16,
+        c_dim: 25,
+        w_dim: 12,
+        num_layers: 3,
+        lr_multiplier: 0.01,
+        w_avg_beta: 0.9,
+    };
     let map = Mapping::new(vs.root() / "mapping", &cfg);
     let opts = (Kind::Float, Device::Cpu);
     let z = Tensor::randn([4, 16], opts);
@@ -217,18 +299,27 @@ fn mapping_truncation_and_w_avg() {
     let ws = map.forward(&z, &c, 1.0, None, 6, true);
     assert_eq!(ws.size(), [4, 6, 12]);
     for i in 0..6 {
-        assert!(max_abs_diff(&ws.select(1, i), &w) < 1e-6, "psi = 1 must leave ws unchanged");
+        assert!(
+            max_abs_diff(&ws.select(1, i), &w) < 1e-6,
+            "psi = 1 must leave ws unchanged"
+        );
     }
     // From zero, one update gives (1 - beta) * batch mean.
     let avg = map.w_avg().unwrap();
     assert!(max_abs_diff(avg, &(w.mean_dim(0, false, Kind::Float) * 0.1)) < 1e-5);
     let t0 = map.forward(&z, &c, 0.0, None, 6, false);
-    assert!(max_abs_diff(&t0, &avg.expand([4, 6, 12], false)) < 1e-6, "psi = 0 must give w_avg");
+    assert!(
+        max_abs_diff(&t0, &avg.expand([4, 6, 12], false)) < 1e-6,
+        "psi = 0 must give w_avg"
+    );
     let half = map.forward(&z, &c, 0.5, Some(2), 6, false);
     let expect = (&w + avg) * 0.5;
     for i in 0..6 {
         let want = if i < 2 { &expect } else { &w };
-        assert!(max_abs_diff(&half.select(1, i), want) < 1e-5, "cutoff layer {i}");
+        assert!(
+            max_abs_diff(&half.select(1, i), want) < 1e-5,
+            "cutoff layer {i}"
+        );
     }
     // The average travels with checkpoints but is not optimised.
     let vars = vs.variables();
@@ -259,13 +350,25 @@ fn tiny_preset_shapes() {
     let sr = SuperResolution::new(vs.root() / "superres", &rcfg);
     assert_eq!(syn.num_ws(), 10);
     let opts = (Kind::Float, Device::Cpu);
-    let ws = map.forward(&Tensor::randn([2, 128], opts), &Tensor::randn([2, 25], opts), 1.0, None, syn.num_ws(), false);
+    let ws = map.forward(
+        &Tensor::randn([2, 128], opts),
+        &Tensor::randn([2, 25], opts),
+        1.0,
+        None,
+        syn.num_ws(),
+        false,
+    );
     assert_eq!(ws.size(), [2, 10, 128]);
     let planes = syn.forward(&ws, NoiseMode::Random);
     assert_eq!(planes.size(), [2, 48, 64, 64]);
     // The render grows from 16^2 to the configured 32^2; both feed the same module.
     for r in [16, 32, 64] {
-        let img = sr.forward(&Tensor::randn([2, 3, r, r], opts), &Tensor::randn([2, 32, r, r], opts), &ws, NoiseMode::Random);
+        let img = sr.forward(
+            &Tensor::randn([2, 3, r, r], opts),
+            &Tensor::randn([2, 32, r, r], opts),
+            &ws,
+            NoiseMode::Random,
+        );
         assert_eq!(img.size(), [2, 3, 64, 64], "render at {r}");
     }
 }
@@ -277,15 +380,36 @@ fn superres_factors() {
     let ws = Tensor::randn([1, 3, 8], opts);
     for (inr, outr, work) in [(8, 64, 16), (16, 64, 16), (32, 64, 32), (64, 64, 64)] {
         let vs = nn::VarStore::new(Device::Cpu);
-        let cfg = SuperResolutionConfig { in_channels: 4, in_resolution: inr, out_resolution: outr, w_dim: 8, channels: [8, 4] };
+        let cfg = SuperResolutionConfig {
+            in_channels: 4,
+            in_resolution: inr,
+            out_resolution: outr,
+            w_dim: 8,
+            channels: [8, 4],
+        };
         assert_eq!(cfg.work_resolution(), work);
         let sr = SuperResolution::new(vs.root(), &cfg);
         for r in [inr, 2 * inr] {
-            let img = sr.forward(&Tensor::randn([1, 3, r, r], opts), &Tensor::randn([1, 4, r, r], opts), &ws, NoiseMode::Const);
-            assert_eq!(img.size(), [1, 3, outr, outr], "in {inr} (fed {r}) out {outr}");
+            let img = sr.forward(
+                &Tensor::randn([1, 3, r, r], opts),
+                &Tensor::randn([1, 4, r, r], opts),
+                &ws,
+                NoiseMode::Const,
+            );
+            assert_eq!(
+                img.size(),
+                [1, 3, outr, outr],
+                "in {inr} (fed {r}) out {outr}"
+            );
         }
     }
-    let bad = SuperResolutionConfig { in_channels: 4, in_resolution: 48, out_resolution: 64, w_dim: 8, channels: [8, 4] };
+    let bad = SuperResolutionConfig {
+        in_channels: 4,
+        in_resolution: 48,
+        out_resolution: 64,
+        w_dim: 8,
+        channels: [8, 4],
+    };
     assert!(bad.validate().is_err());
 }
 
@@ -295,7 +419,13 @@ fn paper_preset_shapes() {
     let vs = nn::VarStore::new(Device::Cpu);
     let scfg = SynthesisConfig::paper();
     assert_eq!(scfg.num_ws(), 14);
-    assert_eq!(scfg.block_resolutions().iter().map(|&r| scfg.channels_at(r)).collect::<Vec<_>>(), [512, 512, 512, 512, 512, 256, 128]);
+    assert_eq!(
+        scfg.block_resolutions()
+            .iter()
+            .map(|&r| scfg.channels_at(r))
+            .collect::<Vec<_>>(),
+        [512, 512, 512, 512, 512, 256, 128]
+    );
     let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
     let sr = SuperResolution::new(vs.root() / "superres", &SuperResolutionConfig::paper());
     let opts = (Kind::Float, Device::Cpu);
@@ -304,19 +434,38 @@ fn paper_preset_shapes() {
     let planes = tch::no_grad(|| syn.forward(&ws, NoiseMode::Const));
     assert_eq!(planes.size(), [1, 96, 256, 256]);
     let img = tch::no_grad(|| {
-        sr.forward(&Tensor::randn([1, 3, 64, 64], opts), &Tensor::randn([1, 32, 64, 64], opts), &ws, NoiseMode::Const)
+        sr.forward(
+            &Tensor::randn([1, 3, 64, 64], opts),
+            &Tensor::randn([1, 32, 64, 64], opts),
+            &ws,
+            NoiseMode::Const,
+        )
     });
     assert_eq!(img.size(), [1, 3, 512, 512]);
-    eprintln!("paper synthesis + super-resolution, batch 1, CPU: {:.2?}", t.elapsed());
+    eprintln!(
+        "paper synthesis + super-resolution, batch 1, CPU: {:.2?}",
+        t.elapsed()
+    );
 }
 
 #[test]
 fn const_noise_is_reproducible() {
     let opts = (Kind::Float, Device::Cpu);
-    let cfg = SynthesisConfig { w_dim: 16, resolution: 16, out_channels: 6, channel_base: 256, channel_max: 16 };
-    let rcfg = SuperResolutionConfig { in_channels: 6, in_resolution: 16, out_resolution: 32, w_dim: 16, channels: [8, 8] };
+    let cfg = SynthesisConfig {
+        w_dim: 16,
+        resolution: 16,
+        out_channels: 6,
+        channel_base: 256,
+        channel_max: 16,
+    };
+    let rcfg = SuperResolutionConfig {
+        in_channels: 6,
+        in_resolution: 16,
+        out_resolution: 32,
+        w_dim: 16,
+        channels: [8, 8],
+    };
     let build = || {
-        tch::manual_seed(9);
         let vs = nn::VarStore::new(Device::Cpu);
         let syn = Synthesis::new(vs.root() / "s", &cfg);
         let sr = SuperResolution::new(vs.root() / "sr", &rcfg);
@@ -324,7 +473,7 @@ fn const_noise_is_reproducible() {
         set_noise_strength(&vs, 0.5);
         (vs, syn, sr)
     };
-    let (_vs, syn, sr) = build();
+    let (vs, syn, sr) = build();
     tch::manual_seed(10);
     let ws = Tensor::randn([2, cfg.num_ws(), 16], opts);
     let run = |syn: &Synthesis, sr: &SuperResolution, mode| {
@@ -336,11 +485,22 @@ fn const_noise_is_reproducible() {
     let (p2, i2) = run(&syn, &sr, NoiseMode::Const);
     assert!(p1.equal(&p2) && i1.equal(&i2));
     let (p3, _) = run(&syn, &sr, NoiseMode::Random);
-    assert!(max_abs_diff(&p1, &p3) > 1e-4, "random noise must change the output");
+    assert!(
+        max_abs_diff(&p1, &p3) > 1e-4,
+        "random noise must change the output"
+    );
     let (p4, _) = run(&syn, &sr, NoiseMode::None);
     assert!(max_abs_diff(&p1, &p4) > 1e-4);
-    // Same seed, fresh modules: the stored noise is part of the seeded initialisation.
-    let (vs2, syn2, sr2) = build();
+    // A checkpoint carries the stored noise: freshly built modules (other random init;
+    // the global RNG is shared with concurrently running tests, so no seed is relied
+    // on here) reproduce the image once the checkpoint is loaded.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g.safetensors");
+    vs.save(&path).unwrap();
+    let (mut vs2, syn2, sr2) = build();
+    let (p0, _) = run(&syn2, &sr2, NoiseMode::Const);
+    assert!(!p0.equal(&p1));
+    vs2.load(&path).unwrap();
     let (p5, i5) = run(&syn2, &sr2, NoiseMode::Const);
     assert!(p1.equal(&p5) && i1.equal(&i5));
     assert!(vs2.variables().keys().any(|k| k.ends_with("noise_const")));
@@ -350,33 +510,67 @@ fn const_noise_is_reproducible() {
 fn every_parameter_gets_a_gradient() {
     tch::manual_seed(11);
     let vs = nn::VarStore::new(Device::Cpu);
-    let mcfg = MappingConfig { z_dim: 8, c_dim: 25, w_dim: 16, num_layers: 2, lr_multiplier: 0.01, w_avg_beta: 0.995 };
-    let scfg = SynthesisConfig { w_dim: 16, resolution: 16, out_channels: 6, channel_base: 256, channel_max: 16 };
-    let rcfg = SuperResolutionConfig { in_channels: 6, in_resolution: 8, out_resolution: 32, w_dim: 16, channels: [8, 8] };
+    let mcfg = MappingConfig {
+        z_dim: 8,
+        c_dim: 25,
+        w_dim: 16,
+        num_layers: 2,
+        lr_multiplier: 0.01,
+        w_avg_beta: 0.995,
+    };
+    let scfg = SynthesisConfig {
+        w_dim: 16,
+        resolution: 16,
+        out_channels: 6,
+        channel_base: 256,
+        channel_max: 16,
+    };
+    let rcfg = SuperResolutionConfig {
+        in_channels: 6,
+        in_resolution: 8,
+        out_resolution: 32,
+        w_dim: 16,
+        channels: [8, 8],
+    };
     let map = Mapping::new(vs.root() / "mapping", &mcfg);
     let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
     let sr = SuperResolution::new(vs.root() / "superres", &rcfg);
     let opts = (Kind::Float, Device::Cpu);
-    let ws = map.forward(&Tensor::randn([2, 8], opts), &Tensor::randn([2, 25], opts), 0.7, Some(4), syn.num_ws(), true);
+    let ws = map.forward(
+        &Tensor::randn([2, 8], opts),
+        &Tensor::randn([2, 25], opts),
+        0.7,
+        Some(4),
+        syn.num_ws(),
+        true,
+    );
     let planes = syn.forward(&ws, NoiseMode::Random);
     let img = sr.forward(&planes.narrow(1, 0, 3), &planes, &ws, NoiseMode::Random);
-    let loss = (&planes * Tensor::randn_like(&planes)).sum(Kind::Float) + (&img * Tensor::randn_like(&img)).sum(Kind::Float);
+    let loss = (&planes * Tensor::randn_like(&planes)).sum(Kind::Float)
+        + (&img * Tensor::randn_like(&img)).sum(Kind::Float);
     loss.backward();
     let vars = vs.variables();
     let mut trainable = 0;
     for (name, t) in &vars {
         if !t.requires_grad() {
-            assert!(name.ends_with("w_avg") || name.ends_with("noise_const"), "{name} is not trainable");
+            assert!(
+                name.ends_with("w_avg") || name.ends_with("noise_const"),
+                "{name} is not trainable"
+            );
             continue;
         }
         trainable += 1;
         let g = t.grad();
         assert!(g.defined(), "{name} has no gradient");
-        assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "{name} has a zero gradient");
+        assert!(
+            g.abs().sum(Kind::Float).double_value(&[]) > 0.0,
+            "{name} has a zero gradient"
+        );
     }
     assert_eq!(trainable, vs.trainable_variables().len());
 }
 
+/// Forward time at batch 1 on CPU, best of five:
 /// `cargo test -p avatargen --test stylegan -- --ignored --nocapture timing`
 #[test]
 #[ignore]
@@ -384,8 +578,18 @@ fn timing_forward_cpu_batch1() {
     tch::manual_seed(12);
     let opts = (Kind::Float, Device::Cpu);
     for (name, scfg, rcfg, render) in [
-        ("tiny", SynthesisConfig::tiny(), SuperResolutionConfig::tiny(), 32),
-        ("paper", SynthesisConfig::paper(), SuperResolutionConfig::paper(), 128),
+        (
+            "tiny",
+            SynthesisConfig::tiny(),
+            SuperResolutionConfig::tiny(),
+            32,
+        ),
+        (
+            "paper",
+            SynthesisConfig::paper(),
+            SuperResolutionConfig::paper(),
+            128,
+        ),
     ] {
         let vs = nn::VarStore::new(Device::Cpu);
         let syn = Synthesis::new(vs.root() / "s", &scfg);
@@ -396,18 +600,27 @@ fn timing_forward_cpu_batch1() {
         tch::no_grad(|| {
             let _ = syn.forward(&ws, NoiseMode::Const);
             let _ = sr.forward(&rgb, &feat, &ws, NoiseMode::Const);
-            let n = 3;
-            let t = Instant::now();
-            for _ in 0..n {
+            // Best of five: the machine is shared, the minimum is the least disturbed run.
+            let best = |f: &dyn Fn()| {
+                (0..5)
+                    .map(|_| {
+                        let t = Instant::now();
+                        f();
+                        t.elapsed()
+                    })
+                    .min()
+                    .unwrap()
+            };
+            let ts = best(&|| {
                 let _ = syn.forward(&ws, NoiseMode::Const);
-            }
-            let ts = t.elapsed() / n;
-            let t = Instant::now();
-            for _ in 0..n {
+            });
+            let tr = best(&|| {
                 let _ = sr.forward(&rgb, &feat, &ws, NoiseMode::Const);
-            }
-            let tr = t.elapsed() / n;
-            println!("{name}: synthesis {ts:.2?}, super-resolution ({render}->{}) {tr:.2?}", rcfg.out_resolution);
+            });
+            println!(
+                "{name}: synthesis {ts:.2?}, super-resolution ({render}->{}) {tr:.2?}",
+                rcfg.out_resolution
+            );
         });
     }
 }

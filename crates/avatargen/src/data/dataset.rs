@@ -110,11 +110,9 @@ impl Dataset {
 
         let resolution = match options.resolution {
             Some(r) => r,
-            None => most_common_side(&sizes).ok_or_else(|| {
-                DataError::BadEntries {
-                    dataset: path.to_path_buf(),
-                    errors: collect_errors(&labelled, &sizes, 0),
-                }
+            None => most_common_side(&sizes).ok_or_else(|| DataError::BadEntries {
+                dataset: path.to_path_buf(),
+                errors: collect_errors(&labelled, &sizes, 0),
             })?,
         };
         let errors = collect_errors(&labelled, &sizes, resolution);

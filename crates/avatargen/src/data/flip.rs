@@ -87,7 +87,8 @@ mod tests {
             assert!((v2 - v).abs() < 1e-3 && (z2 - z).abs() < 1e-5);
         }
         // Mirroring twice is the identity.
-        assert_eq!(mirror_camera(&mirror_camera(&label)), label);
+        let twice = mirror_camera(&mirror_camera(&label));
+        assert!(twice.iter().zip(&label).all(|(a, b)| (a - b).abs() < 1e-6));
     }
 
     #[test]

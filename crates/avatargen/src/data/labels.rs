@@ -92,11 +92,11 @@ impl Label {
     pub fn camera(&self) -> Camera {
         let mut cam_to_world = [[0.0f32; 4]; 4];
         let mut intrinsics = [[0.0f32; 3]; 3];
-        for r in 0..4 {
-            cam_to_world[r].copy_from_slice(&self.camera[4 * r..4 * r + 4]);
+        for (r, row) in cam_to_world.iter_mut().enumerate() {
+            row.copy_from_slice(&self.camera[4 * r..4 * r + 4]);
         }
-        for r in 0..3 {
-            intrinsics[r].copy_from_slice(&self.camera[16 + 3 * r..16 + 3 * r + 3]);
+        for (r, row) in intrinsics.iter_mut().enumerate() {
+            row.copy_from_slice(&self.camera[16 + 3 * r..16 + 3 * r + 3]);
         }
         Camera {
             cam_to_world,
@@ -113,7 +113,11 @@ impl Label {
 /// Human name of float `index` in a label of `layout` floats (111 or 107), for errors.
 pub fn field_name(layout: usize, index: usize) -> String {
     if index < 16 {
-        return format!("camera cam_to_world[{}][{}] (float {index})", index / 4, index % 4);
+        return format!(
+            "camera cam_to_world[{}][{}] (float {index})",
+            index / 4,
+            index % 4
+        );
     }
     if index < CAMERA_LEN {
         let k = index - 16;
@@ -170,7 +174,12 @@ pub fn parse_dataset_json(text: &str, path: &Path) -> Result<Vec<RawEntry>, Data
                  and body label per image",
             ))
         }
-        _ => return Err(DataError::file(path, "\"labels\" must be a list of [file, [floats]]")),
+        _ => {
+            return Err(DataError::file(
+                path,
+                "\"labels\" must be a list of [file, [floats]]",
+            ))
+        }
     };
     Ok(items
         .iter()
@@ -181,8 +190,10 @@ pub fn parse_dataset_json(text: &str, path: &Path) -> Result<Vec<RawEntry>, Data
 
 fn raw_entry(index: usize, item: &Value) -> RawEntry {
     let unnamed = || format!("#{index}");
-    let Some([name, floats]) = item.as_array().map(Vec::as_slice).and_then(|a| a.try_into().ok())
-    else {
+    let pair = item
+        .as_array()
+        .and_then(|a| <&[Value; 2]>::try_from(a.as_slice()).ok());
+    let Some([name, floats]) = pair else {
         return RawEntry {
             name: unnamed(),
             floats: Err(Problem::Malformed(format!(
@@ -200,7 +211,9 @@ fn raw_entry(index: usize, item: &Value) -> RawEntry {
     };
     let floats = match floats {
         Value::Array(values) => values.iter().enumerate().map(float).collect(),
-        other => Err(Problem::Malformed(format!("the label {other} is not a list of floats"))),
+        other => Err(Problem::Malformed(format!(
+            "the label {other} is not a list of floats"
+        ))),
     };
     RawEntry {
         name: name.to_string(),
@@ -219,7 +232,9 @@ fn float((i, v): (usize, &Value)) -> Result<f32, Problem> {
         Value::String(s) if s == INF_TOKEN => Ok(f32::INFINITY),
         Value::String(s) if s == NEG_INF_TOKEN => Ok(f32::NEG_INFINITY),
         Value::Null => Ok(f32::NAN),
-        other => Err(Problem::Malformed(format!("float {i} is {other}, not a number"))),
+        other => Err(Problem::Malformed(format!(
+            "float {i} is {other}, not a number"
+        ))),
     }
 }
 

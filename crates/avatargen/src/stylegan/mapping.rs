@@ -59,7 +59,10 @@ impl MappingConfig {
                 self.num_layers
             );
         }
-        if !(self.lr_multiplier > 0.0) || !(0.0..1.0).contains(&self.w_avg_beta) {
+        if self.lr_multiplier.is_nan()
+            || self.lr_multiplier <= 0.0
+            || !(0.0..1.0).contains(&self.w_avg_beta)
+        {
             bail!(
                 "mapping: lr_multiplier ({}) must be > 0 and w_avg_beta ({}) in [0, 1)",
                 self.lr_multiplier,

@@ -18,17 +18,7 @@ pub enum NoiseMode {
     None,
 }
 
-/// Modulated convolution of `x` (B, I, H, W) with the shared `weight` (O, I, k, k) and
-/// per-sample `styles` (B, I). Each sample's kernel is `weight * style`, normalised per
-/// output channel to unit L2 norm when `demodulate`; all samples run as one grouped
-/// convolution (groups = B). `up` = 2 upsamples as [`conv2d_resample`] does.
-pub fn modulated_conv2d(
-    x: &Tensor,
-    weight: &Tensor,
-    styles: &Tensor,
-    demodulate: bool,
-    up: i64,
-) -> Tensor {
+fn check_shapes(x: &Tensor, weight: &Tensor, styles: &Tensor) -> (i64, i64, i64, i64, i64, i64) {
     let (b, i, h, w) = x.size4().expect("modulated_conv2d: x must be NCHW");
     let (o, wi, k, _) = weight
         .size4()
@@ -42,15 +32,56 @@ pub fn modulated_conv2d(
         [b, i],
         "modulated_conv2d: styles must be (B, I)"
     );
-    let mut wt = weight.unsqueeze(0) * styles.reshape([b, 1, i, 1, 1]);
-    if demodulate {
-        let d = (wt
-            .square()
-            .sum_dim_intlist([2i64, 3, 4].as_slice(), false, Kind::Float)
-            + 1e-8)
-            .rsqrt();
-        wt = wt * d.reshape([b, o, 1, 1, 1]);
+    (b, i, h, w, o, k)
+}
+
+/// Demodulation coefficients (B, O): 1 / ||weight[o] * style||. The norm factorises,
+/// sum_ik (w_oik s_i)^2 = sum_i s_i^2 sum_k w_oik^2, so it is a small matmul instead of
+/// a pass over the (B, O, I, k, k) kernels.
+fn demod_coefficients(weight: &Tensor, styles: &Tensor) -> Tensor {
+    let w2 = weight
+        .square()
+        .sum_dim_intlist([2i64, 3].as_slice(), false, Kind::Float);
+    (styles.square().matmul(&w2.tr()) + 1e-8).rsqrt()
+}
+
+/// Modulated convolution of `x` (B, I, H, W) with the shared `weight` (O, I, k, k) and
+/// per-sample `styles` (B, I): each sample's kernel is `weight * style`, normalised per
+/// output channel to unit L2 norm when `demodulate`. `up` = 2 upsamples as
+/// [`conv2d_resample`] does. Runs [`modulated_conv2d_grouped`] for a single sample and
+/// [`modulated_conv2d_batched`] otherwise (the faster one in each case).
+pub fn modulated_conv2d(
+    x: &Tensor,
+    weight: &Tensor,
+    styles: &Tensor,
+    demodulate: bool,
+    up: i64,
+) -> Tensor {
+    if x.size()[0] == 1 {
+        modulated_conv2d_grouped(x, weight, styles, demodulate, up)
+    } else {
+        modulated_conv2d_batched(x, weight, styles, demodulate, up)
     }
+}
+
+/// Per-sample kernels, all samples in one grouped convolution (groups = B).
+pub fn modulated_conv2d_grouped(
+    x: &Tensor,
+    weight: &Tensor,
+    styles: &Tensor,
+    demodulate: bool,
+    up: i64,
+) -> Tensor {
+    let (b, i, h, w, o, k) = check_shapes(x, weight, styles);
+    // One (B, O, I) scale carries modulation and demodulation, so the large
+    // (B, O, I, k, k) kernel tensor is written once.
+    let s = styles.reshape([b, 1, i]);
+    let scale = if demodulate {
+        s * demod_coefficients(weight, styles).reshape([b, o, 1])
+    } else {
+        s.expand([b, o, i], false)
+    };
+    let wt = weight.unsqueeze(0) * scale.reshape([b, o, i, 1, 1]);
     let y = conv2d_resample(
         &x.reshape([1, b * i, h, w]),
         &wt.reshape([b * o, i, k, k]),
@@ -60,6 +91,26 @@ pub fn modulated_conv2d(
     );
     let (_, _, oh, ow) = y.size4().unwrap();
     y.reshape([b, o, oh, ow])
+}
+
+/// The same result with the shared kernel: styles scale the input channels and the
+/// demodulation scales the output channels (both commute with the convolution and the
+/// FIR resampling). A plain batched convolution is faster than B groups as soon as
+/// B > 1, in training (forward + backward) by up to a third on CPU.
+pub fn modulated_conv2d_batched(
+    x: &Tensor,
+    weight: &Tensor,
+    styles: &Tensor,
+    demodulate: bool,
+    up: i64,
+) -> Tensor {
+    let (b, i, _, _, o, _) = check_shapes(x, weight, styles);
+    let y = conv2d_resample(&(x * styles.reshape([b, i, 1, 1])), weight, up, 1, 1);
+    if demodulate {
+        y * demod_coefficients(weight, styles).reshape([b, o, 1, 1])
+    } else {
+        y
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -151,26 +202,24 @@ impl ModulatedConv2d {
     /// `x` (B, I, r, r), `w` (B, w_dim) -> (B, O, r * up, r * up).
     pub fn forward(&self, x: &Tensor, w: &Tensor, noise_mode: NoiseMode) -> Tensor {
         let styles = self.affine.forward(w);
-        let mut y = modulated_conv2d(x, &self.weight, &styles, true, self.up);
-        if let (Some(strength), Some(buf)) = (&self.noise_strength, &self.noise_const) {
-            let (b, _, h, w) = y.size4().unwrap();
-            match noise_mode {
-                NoiseMode::Random => {
-                    let n = Tensor::randn([b, 1, h, w], (y.kind(), y.device()));
-                    y = y + n * strength;
-                }
-                NoiseMode::Const => {
-                    assert_eq!(
-                        (h, w),
-                        (self.resolution, self.resolution),
-                        "ModulatedConv2d: Const noise is stored at {0}x{0}, the layer produced {h}x{w}",
-                        self.resolution
-                    );
-                    y = y + buf * strength;
-                }
-                NoiseMode::None => {}
+        let y = modulated_conv2d(x, &self.weight, &styles, true, self.up);
+        let (b, _, h, w) = y.size4().unwrap();
+        let y = match (&self.noise_strength, &self.noise_const, noise_mode) {
+            (Some(strength), _, NoiseMode::Random) => {
+                let n = Tensor::randn([b, 1, h, w], (y.kind(), y.device()));
+                y + n * strength
             }
-        }
+            (Some(strength), Some(buf), NoiseMode::Const) => {
+                assert_eq!(
+                    (h, w),
+                    (self.resolution, self.resolution),
+                    "ModulatedConv2d: Const noise is stored at {0}x{0}, the layer produced {h}x{w}",
+                    self.resolution
+                );
+                y + buf * strength
+            }
+            _ => y,
+        };
         bias_act(&y, Some(&self.bias), self.activation, 1.0)
     }
 }

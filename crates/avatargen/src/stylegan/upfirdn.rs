@@ -29,9 +29,9 @@ pub fn upfirdn2d(x: &Tensor, f: &[f64], up: i64, down: i64, pad: [i64; 4], gain:
     let mut y = if up > 1 {
         x.reshape([n, c, h, 1, w, 1])
             .constant_pad_nd([0, up - 1, 0, 0, 0, up - 1])
-            .reshape([n * c, 1, h * up, w * up])
+            .reshape([n, c, h * up, w * up])
     } else {
-        x.reshape([n * c, 1, h, w])
+        x.shallow_clone()
     };
     // Negative pads crop, as in StyleGAN2.
     y = y.constant_pad_nd([pad[0], pad[1], pad[2], pad[3]]);
@@ -42,26 +42,18 @@ pub fn upfirdn2d(x: &Tensor, f: &[f64], up: i64, down: i64, pad: [i64; 4], gain:
     let taps = Tensor::from_slice(&taps)
         .to_kind(x.kind())
         .to_device(x.device());
-    // Folding channels into the batch makes this a single-channel filter, so one small
-    // kernel serves every channel.
-    y = y.conv2d(
-        &taps.reshape([1, 1, 1, k]),
-        None::<Tensor>,
-        [1, down],
-        [0, 0],
-        [1, 1],
-        1,
-    );
-    y = y.conv2d(
-        &taps.reshape([1, 1, k, 1]),
-        None::<Tensor>,
-        [down, 1],
-        [0, 0],
-        [1, 1],
-        1,
-    );
-    let (_, _, oh, ow) = y.size4().unwrap();
-    y.reshape([n, c, oh, ow])
+    // Depthwise (groups = C) rather than channels folded into the batch: the depthwise
+    // kernels are several times faster on CPU for these thin filters.
+    let fx = taps
+        .reshape([1, 1, 1, k])
+        .expand([c, 1, 1, k], false)
+        .contiguous();
+    let fy = taps
+        .reshape([1, 1, k, 1])
+        .expand([c, 1, k, 1], false)
+        .contiguous();
+    y = y.conv2d(&fx, None::<Tensor>, [1, down], [0, 0], [1, 1], c);
+    y.conv2d(&fy, None::<Tensor>, [down, 1], [0, 0], [1, 1], c)
 }
 
 /// Doubles the resolution with the normalised [1,3,3,1] filter (gain 4 restores the

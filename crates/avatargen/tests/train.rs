@@ -1,0 +1,140 @@
+//! The training loop on a small synthetic dataset: it stays finite, the discriminator
+//! learns to separate real from fake, and a resumed run continues the continuous one.
+
+use avatargen::config::Config;
+use avatargen::data::{synthesize, SynthOptions};
+use avatargen::train::{run, TrainOptions};
+use std::path::Path;
+use tch::Device;
+
+/// libtorch's random generator is global to the process: tests that train take turns,
+/// so each run's random stream is its own.
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn micro_config() -> Config {
+    let mut c = Config::tiny();
+    let g = &mut c.generator;
+    g.triplane_resolution = 32;
+    g.triplane_channels = 8;
+    g.channel_base = 1024;
+    g.channel_max = 64;
+    g.neural_resolution = 16;
+    g.neural_resolution_final = 16;
+    g.image_resolution = 32;
+    g.samples_per_ray = 12;
+    g.superres_channels = [32, 16];
+    g.feature_channels = 8;
+    g.decoder_hidden = 16;
+    g.z_dim = 32;
+    g.w_dim = 32;
+    g.deformation_hidden = 16;
+    c.train.batch_size = 4;
+    c.train.disc_channel_base = 512;
+    c.train.disc_channel_max = 32;
+    c.train.snapshot_kimg = 1000.0;
+    c.train.face_discriminator = true;
+    c.loss.r1_interval = 4;
+    c
+}
+
+fn dataset(dir: &Path) -> std::path::PathBuf {
+    let out = dir.join("data");
+    synthesize(&SynthOptions {
+        out: out.clone(),
+        count: 16,
+        resolution: 32,
+        seed: 1,
+        ..SynthOptions::default()
+    })
+    .unwrap();
+    out
+}
+
+fn read_metrics(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn twenty_steps_stay_finite_and_the_discriminator_learns() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let out = dir.path().join("run");
+    let options = TrainOptions {
+        data,
+        out: out.clone(),
+        config: micro_config(),
+        kimg: 20.0 * 4.0 / 1000.0,
+        minutes: None,
+        resume: false,
+        seed: 3,
+        device: Device::Cpu,
+        progress: false,
+    };
+    run(&options).unwrap();
+    let metrics = read_metrics(&out);
+    assert_eq!(metrics.len(), 20);
+    for m in &metrics {
+        for key in ["generator", "discriminator", "eikonal", "prior", "r1"] {
+            assert!(
+                m[key].as_f64().unwrap().is_finite(),
+                "{key} not finite: {m}"
+            );
+        }
+    }
+    // D's logistic loss starts at about 2 ln 2 (it cannot tell) and falls as it learns.
+    let d = |range: std::ops::Range<usize>| {
+        range
+            .clone()
+            .map(|i| metrics[i]["discriminator"].as_f64().unwrap())
+            .sum::<f64>()
+            / range.len() as f64
+    };
+    let (early, late) = (d(0..5), d(15..20));
+    assert!(late < early, "discriminator loss {early} → {late}");
+    assert!(out.join("checkpoint.safetensors").is_file());
+    assert!(out.join("snapshot_latest.png").is_file());
+}
+
+#[test]
+fn resume_reproduces_the_continuous_run() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let options = |out: &Path, steps: usize, resume: bool| TrainOptions {
+        data: data.clone(),
+        out: out.to_path_buf(),
+        config: micro_config(),
+        kimg: steps as f64 * 4.0 / 1000.0,
+        minutes: None,
+        resume,
+        seed: 5,
+        device: Device::Cpu,
+        progress: false,
+    };
+    let continuous = dir.path().join("continuous");
+    run(&options(&continuous, 6, false)).unwrap();
+    let split = dir.path().join("split");
+    run(&options(&split, 3, false)).unwrap();
+    run(&options(&split, 6, true)).unwrap();
+    let a = read_metrics(&continuous);
+    let b = read_metrics(&split);
+    assert_eq!(a.len(), 6);
+    assert_eq!(b.len(), 6);
+    for step in 3..6 {
+        for key in ["generator", "discriminator", "prior"] {
+            let (x, y) = (
+                a[step][key].as_f64().unwrap(),
+                b[step][key].as_f64().unwrap(),
+            );
+            assert!(
+                (x - y).abs() <= 1e-5 * (1.0 + x.abs()),
+                "step {step} {key}: {x} vs {y}"
+            );
+        }
+    }
+}

@@ -1,0 +1,122 @@
+//! `avatargen data …`: parses flags and calls `avatargen::data`.
+
+use anyhow::{bail, Result};
+use avatargen::data::{check_dataset, synthesize, CheckOptions, OpenOptions, SynthOptions};
+use clap::Subcommand;
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum DataCommand {
+    /// Render a synthetic dataset of clothed people (images, labels, depth, masks, 2D joints).
+    Synth {
+        /// Output folder (created; refused if it already holds a dataset, see --overwrite).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 256)]
+        count: usize,
+        /// Image side in pixels.
+        #[arg(long, default_value_t = 128)]
+        resolution: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// `default` (the bundled body) or an SMPL-format .npz.
+        #[arg(long, default_value = "default")]
+        model: String,
+        /// Constant background colour, sRGB `R,G,B`.
+        #[arg(long, value_delimiter = ',', default_value = "236,236,236")]
+        background: Vec<u8>,
+        /// Fraction of people who may wear skirts, dresses and voluminous hair.
+        #[arg(long, default_value_t = 0.5)]
+        loose_fraction: f32,
+        /// Replace a dataset already in --out.
+        #[arg(long)]
+        overwrite: bool,
+    },
+    /// Validate a dataset folder or zip, print its distributions, write a contact sheet.
+    Check {
+        /// Dataset folder (holding dataset.json) or EG3D-style .zip.
+        dir: PathBuf,
+        /// Leave bad entries out and list them instead of failing.
+        #[arg(long)]
+        skip_bad: bool,
+        /// Expected image side (default: the most common size).
+        #[arg(long)]
+        resolution: Option<usize>,
+        /// Read image headers only instead of decoding every image.
+        #[arg(long)]
+        quick: bool,
+        /// Contact sheet path (default: NAME.check.png beside the dataset).
+        #[arg(long)]
+        sheet: Option<PathBuf>,
+        /// Images on the contact sheet (0: none).
+        #[arg(long, default_value_t = 16)]
+        samples: usize,
+        /// Body model the labels are posed with.
+        #[arg(long, default_value = "default")]
+        model: String,
+    },
+}
+
+pub fn run(cmd: DataCommand) -> Result<()> {
+    match cmd {
+        DataCommand::Synth {
+            out,
+            count,
+            resolution,
+            seed,
+            model,
+            background,
+            loose_fraction,
+            overwrite,
+        } => {
+            let [r, g, b] = background[..] else {
+                bail!("--background takes three values R,G,B (0-255)");
+            };
+            let summary = synthesize(&SynthOptions {
+                out,
+                count,
+                resolution,
+                seed,
+                model,
+                background: [r, g, b],
+                loose_fraction,
+                overwrite,
+                ..SynthOptions::default()
+            })?;
+            eprintln!(
+                "wrote {} images ({} with loose garments or hair volume, {} fallback poses) to {} in {:.1} s",
+                summary.images,
+                summary.loose,
+                summary.fallback_poses,
+                summary.out.display(),
+                summary.seconds
+            );
+            Ok(())
+        }
+        DataCommand::Check {
+            dir,
+            skip_bad,
+            resolution,
+            quick,
+            sheet,
+            samples,
+            model,
+        } => {
+            let report = check_dataset(
+                &dir,
+                &CheckOptions {
+                    open: OpenOptions {
+                        skip_bad,
+                        resolution,
+                        verify_pixels: !quick,
+                    },
+                    sheet,
+                    samples,
+                    model,
+                },
+            )?;
+            print!("{report}");
+            Ok(())
+        }
+    }
+}
