@@ -4,7 +4,7 @@
 //! s·(x − c)/|x − c|, the unit direction away from the surface.
 
 use anyhow::Result;
-use avatargen_geometry::bvh::{Bvh, SignMethod, SignedDistanceOptions};
+use avatargen_geometry::bvh::{Bvh, SignedDistanceOptions};
 use avatargen_geometry::vec3::Vec3;
 use tch::{Device, Kind, Tensor};
 
@@ -18,20 +18,17 @@ pub struct ClosestSurface {
 
 impl ClosestSurface {
     pub fn find(bvh: &Bvh, queries: &[Vec3]) -> Result<Self> {
-        let closest = bvh.closest_points(queries, None)?;
-        let options = SignedDistanceOptions {
-            method: SignMethod::default(),
-            ..SignedDistanceOptions::default()
-        };
-        let distances = bvh.signed_distances(queries, &options)?;
-        let points = closest
+        // One search gives both the closest point and the sign (hybrid: pseudo-normal,
+        // with the winding number where the mesh overlaps itself).
+        let found = bvh.signed_closest_points(queries, &SignedDistanceOptions::default())?;
+        let points = found
             .iter()
             .zip(queries)
-            .map(|(c, q)| c.map_or(*q, |c| c.point))
+            .map(|(f, q)| f.closest.map_or(*q, |c| c.point))
             .collect();
-        let signs = distances
+        let signs = found
             .iter()
-            .map(|d| if *d < 0.0 { -1.0 } else { 1.0 })
+            .map(|f| if f.signed_distance < 0.0 { -1.0 } else { 1.0 })
             .collect();
         Ok(ClosestSurface { points, signs })
     }

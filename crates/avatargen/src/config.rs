@@ -283,7 +283,7 @@ impl Config {
                 return Err(format!("generator.{name} must be positive"));
             }
         }
-        if !(g.alpha_init > 0.0) {
+        if g.alpha_init.is_nan() || g.alpha_init <= 0.0 {
             return Err("generator.alpha_init must be positive".into());
         }
         Ok(())

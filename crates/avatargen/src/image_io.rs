@@ -200,6 +200,33 @@ pub fn write_gif(path: &Path, frames: &[RgbImage], delay_ms: u16) -> Result<()> 
     .with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// Images from a (B, 3, H, W) tensor in [−1, 1] (the networks' range), clamped.
+pub fn images_from_tensor(batch: &tch::Tensor) -> Result<Vec<RgbImage>> {
+    let t = ((batch
+        .detach()
+        .to_device(tch::Device::Cpu)
+        .to_kind(tch::Kind::Float)
+        + 1.0)
+        * 127.5)
+        .clamp(0.0, 255.0)
+        .round()
+        .to_kind(tch::Kind::Uint8)
+        .permute([0, 2, 3, 1])
+        .contiguous();
+    let size = t.size();
+    let (b, h, w) = (size[0] as usize, size[1] as usize, size[2] as usize);
+    let mut data = vec![0u8; b * h * w * 3];
+    t.view([-1]).copy_data(&mut data, b * h * w * 3);
+    data.chunks_exact(h * w * 3)
+        .map(|c| RgbImage::new(w, h, c.to_vec()))
+        .collect()
+}
+
+/// A (B, 1, H, W) tensor in [0, 1] (masks, opacity) as grey RGB images.
+pub fn masks_from_tensor(batch: &tch::Tensor) -> Result<Vec<RgbImage>> {
+    images_from_tensor(&(batch.expand([-1, 3, -1, -1], false) * 2.0 - 1.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -260,31 +287,4 @@ mod tests {
         let e = read_png(&path).unwrap_err().to_string();
         assert!(e.contains("broken.png"), "{e}");
     }
-}
-
-/// Images from a (B, 3, H, W) tensor in [−1, 1] (the networks' range), clamped.
-pub fn images_from_tensor(batch: &tch::Tensor) -> Result<Vec<RgbImage>> {
-    let t = ((batch
-        .detach()
-        .to_device(tch::Device::Cpu)
-        .to_kind(tch::Kind::Float)
-        + 1.0)
-        * 127.5)
-        .clamp(0.0, 255.0)
-        .round()
-        .to_kind(tch::Kind::Uint8)
-        .permute([0, 2, 3, 1])
-        .contiguous();
-    let size = t.size();
-    let (b, h, w) = (size[0] as usize, size[1] as usize, size[2] as usize);
-    let mut data = vec![0u8; b * h * w * 3];
-    t.view([-1]).copy_data(&mut data, b * h * w * 3);
-    data.chunks_exact(h * w * 3)
-        .map(|c| RgbImage::new(w, h, c.to_vec()))
-        .collect()
-}
-
-/// A (B, 1, H, W) tensor in [0, 1] (masks, opacity) as grey RGB images.
-pub fn masks_from_tensor(batch: &tch::Tensor) -> Result<Vec<RgbImage>> {
-    images_from_tensor(&(batch.expand([-1, 3, -1, -1], false) * 2.0 - 1.0))
 }

@@ -4,6 +4,7 @@
 pub mod adam;
 pub mod atomic;
 pub mod bench;
+pub mod bench_geometry;
 pub mod body_sdf;
 pub mod canonical;
 pub mod checkpoint;

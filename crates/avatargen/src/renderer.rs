@@ -216,7 +216,7 @@ pub fn render(
                 &evaluated.features.view([n, cfg.samples_per_ray as i64, -1]),
             );
             let background = background_features(cfg, colour.device());
-            colour = colour + (1.0 - opacity.unsqueeze(1)) * background.unsqueeze(0);
+            colour += (1.0 - opacity.unsqueeze(1)) * background.unsqueeze(0);
             let z = &t
                 * depth_per_distance
                     .get(b as i64)

@@ -235,7 +235,7 @@ impl Trainer {
         // Discriminator.
         let fake_image = out.image.detach();
         let fake_raw = out.raw_rgb.detach();
-        let lazy_r1 = l.r1_interval > 0 && self.step % l.r1_interval as u64 == 0;
+        let lazy_r1 = l.r1_interval > 0 && self.step.is_multiple_of(l.r1_interval as u64);
         let real_image = real.detach().set_requires_grad(lazy_r1);
         let real_raw = resize_bilinear_aa(&real_image, neural);
         let fake_d = self

@@ -18,7 +18,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
-const SYNTH_RESOLUTION: usize = 96;
+const SYNTH_RESOLUTION: usize = 128;
 const SYNTH_COUNT: usize = 24;
 
 /// One synthetic dataset shared by the tests that read it.
@@ -93,7 +93,7 @@ fn synthetic_body_outline_matches_mask_and_depth_is_metric() {
     let model = model();
     let refs: Vec<&Label> = labels.iter().map(|(_, l)| l).collect();
     let bodies = pose_labels(&model, &refs).unwrap();
-    let (mut tight, mut loose) = (0, 0);
+    let (mut tight, mut loose, mut worst) = (0, 0, 1.0f64);
     for (((name, label), body), m) in labels.iter().zip(&bodies).zip(images) {
         assert_eq!(m[0].as_str().unwrap(), name);
         let mask: Vec<bool> = read_mask(&dir.join(name.replace("images/", "masks/")))
@@ -108,6 +108,7 @@ fn synthetic_body_outline_matches_mask_and_depth_is_metric() {
             assert!(score > 0.5, "{name}: IoU {score}");
         } else {
             tight += 1;
+            worst = worst.min(score);
             assert!(score >= 0.9, "{name}: IoU {score} without loose garments");
         }
         // Depth: metres, present exactly where the mask is, near the camera distance.
@@ -125,6 +126,7 @@ fn synthetic_body_outline_matches_mask_and_depth_is_metric() {
         }
     }
     assert!(tight >= 4 && loose >= 4, "tight {tight}, loose {loose}");
+    println!("{tight} images without loose garments: lowest body/mask IoU {worst:.3}");
 }
 
 #[test]
@@ -628,48 +630,58 @@ fn check_reports_distributions_and_writes_a_contact_sheet() {
         "{text}"
     );
     let image = read_png(&path).unwrap();
-    // 3 x 3 tiles of 192 (96 enlarged twice) with 4-pixel gaps.
-    assert_eq!(image.width, 3 * 192 + 4 * 4);
+    // 3 x 3 tiles of 256 (128 enlarged twice) with 4-pixel gaps.
+    assert_eq!(image.width, 3 * 256 + 4 * 4);
 }
 
 #[test]
-#[ignore = "benchmark: cargo test --release -p avatargen --test data bench -- --ignored --nocapture"]
+#[ignore = "benchmark: cargo test -p avatargen --test data bench_loader -- --ignored --nocapture"]
 fn bench_loader_throughput() {
-    let results = avatargen::data::bench_loader(&avatargen::data::BenchOptions::default()).unwrap();
-    assert_eq!(results.len(), 2);
+    for workers in [None, Some(2)] {
+        let options = avatargen::data::BenchOptions {
+            workers,
+            ..avatargen::data::BenchOptions::default()
+        };
+        assert_eq!(avatargen::data::bench_loader(&options).unwrap().len(), 2);
+    }
 }
 
 #[test]
-#[ignore]
-fn look() {
-    let out = PathBuf::from("/tmp/synth_look");
-    let _ = std::fs::remove_dir_all(&out);
-    let s = synthesize(&SynthOptions {
-        out: out.clone(),
-        count: 12,
-        resolution: 320,
-        seed: 2,
-        progress: false,
-        ..SynthOptions::default()
-    })
-    .unwrap();
-    println!("{s:?}");
-    let report = check_dataset(
-        &out,
-        &CheckOptions {
-            samples: 4,
-            sheet: Some("/tmp/look_sheet.png".into()),
-            ..CheckOptions::default()
-        },
-    )
-    .unwrap();
-    println!("{report}");
-    let images: Vec<RgbImage> = (0..12)
-        .map(|i| read_png(&out.join(format!("images/{i:08}.png"))).unwrap())
-        .collect();
-    write_png(
-        Path::new("/tmp/look_images.png"),
-        &avatargen::image_io::grid(&images, 4, 2, [255, 255, 255]).unwrap(),
-    )
-    .unwrap();
+fn the_worked_example_in_the_docs_is_a_valid_label() {
+    let doc = include_str!("../../../docs/datasets.md");
+    let start = doc.find("```json").unwrap() + "```json".len();
+    let end = start + doc[start..].find("```").unwrap();
+    let entries =
+        avatargen::data::labels::parse_dataset_json(&doc[start..end], Path::new("doc")).unwrap();
+    let floats = entries[0].floats.clone().unwrap();
+    let label = Label::from_floats(&floats, &entries[0].name).unwrap();
+    assert_eq!(label.body.joint(16), [0.2, 0.0, -1.25]);
+    assert_eq!(label.body.betas[0], 0.5);
+    let yaw = view_yaw(&label).to_degrees();
+    assert!((yaw - 30.0).abs() < 0.01, "{yaw}");
+}
+
+#[test]
+fn collision_test_rejects_limbs_through_the_body() {
+    use avatargen::data::synth::collision::CollisionModel;
+    use avatargen::data::synth::pose_batch;
+    use avatargen::data::synth::pose_sampler::fallback_pose;
+    let model = model();
+    let rest = &pose_batch(&model, &[BodyPose::default()])[0];
+    let collision = CollisionModel::new(&rest.rest, &rest.rest_joints, &model.weights_rows());
+    let mut arm_in_chest = BodyPose::default();
+    arm_in_chest.set_joint(16, [0.0, 0.0, -2.2]);
+    let mut crossed_legs = BodyPose::default();
+    crossed_legs.set_joint(1, [0.0, 0.0, -0.6]);
+    let fine = [BodyPose::default(), fallback_pose(&[0.0; 10])];
+    let bad = [arm_in_chest, crossed_legs];
+    let posed = pose_batch(&model, &[&fine[..], &bad[..]].concat());
+    for (i, p) in posed.iter().enumerate() {
+        let contacts = collision.deep_contacts(&p.vertices, &p.joints);
+        assert_eq!(
+            collision.collides(&p.vertices, &p.joints),
+            i >= 2,
+            "pose {i}: {contacts}"
+        );
+    }
 }

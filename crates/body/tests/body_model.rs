@@ -1,6 +1,9 @@
 //! The body model against independent references: a per-vertex loop implementation of
 //! SMPL, hand-computed kinematics, finite differences, and malformed files.
 
+// The reference implementation indexes like the formulas it follows.
+#![allow(clippy::needless_range_loop)]
+
 use avatargen_body::canonical::observation_to_canonical;
 use avatargen_body::model::tensor_to_vec_f32;
 use avatargen_body::skeleton::{MIRROR_JOINT, NUM_JOINTS, PARENTS};

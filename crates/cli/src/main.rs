@@ -8,6 +8,8 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use tch::{Device, Kind};
 
+mod data;
+
 #[derive(Parser)]
 #[command(
     name = "avatargen",
@@ -23,6 +25,13 @@ struct Cli {
 enum Command {
     /// Pose and shape a body model; write its mesh (and renders, to a folder).
     Body(BodyArgs),
+    /// Datasets: `synth` renders a synthetic one, `check` validates and summarises one.
+    Data {
+        #[command(subcommand)]
+        command: data::DataCommand,
+    },
+    /// Train on a dataset folder (see docs/datasets.md).
+    Train(TrainArgs),
     /// Avatars of several seeds from many views: a PNG grid and turntable GIFs.
     Generate(GenerateArgs),
     /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
@@ -68,6 +77,30 @@ struct BodyArgs {
     out: PathBuf,
 }
 
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Dataset folder or .zip with dataset.json.
+    #[arg(long)]
+    data: PathBuf,
+    /// Run folder: checkpoint.safetensors, metrics.jsonl, snapshot PNGs.
+    #[arg(long)]
+    out: PathBuf,
+    /// `tiny`, `paper` or a config JSON.
+    #[arg(long, default_value = "tiny")]
+    config: String,
+    /// Thousands of real images to train on.
+    #[arg(long)]
+    kimg: f64,
+    /// Stop after this many minutes even before --kimg.
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// Continue the run in --out from its checkpoint (same step, optimiser, EMA, streams).
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
 #[derive(Subcommand)]
 enum BenchWhat {
     /// Forward and forward+backward time per image of the tiny and paper generators.
@@ -79,6 +112,13 @@ enum BenchWhat {
         #[arg(long)]
         full: bool,
     },
+    /// k-NN and signed-distance queries per second beside brute force with tch.
+    Geometry {
+        #[arg(long, default_value_t = 1_000_000)]
+        points: usize,
+    },
+    /// Dataset decoding and batching throughput at 128² and 512².
+    Data,
 }
 
 /// Where the generator comes from.
@@ -222,7 +262,40 @@ fn main() -> Result<()> {
                 avatargen::bench::print_generator_table(&rows);
                 Ok(())
             }
+            BenchWhat::Geometry { points } => {
+                let rows = avatargen::bench_geometry::run(points)?;
+                avatargen::bench_geometry::print_table(&rows);
+                Ok(())
+            }
+            BenchWhat::Data => {
+                let options = avatargen::data::BenchOptions::default();
+                for row in avatargen::data::bench_loader(&options)? {
+                    println!(
+                        "{}²: {:.0} images/s batched ({} workers, batch {}), {:.0} images/s decoded on one thread",
+                        row.resolution, row.images_per_second, row.workers, row.batch_size, row.decode_per_second_one_thread
+                    );
+                }
+                Ok(())
+            }
         },
+        Command::Data { command } => data::run(command),
+        Command::Train(args) => {
+            let config = avatargen::config::Config::named(&args.config)?;
+            let options = avatargen::train::TrainOptions {
+                data: args.data,
+                out: args.out,
+                config,
+                kimg: args.kimg,
+                minutes: args.minutes,
+                resume: args.resume,
+                seed: args.seed,
+                device: tch::Device::cuda_if_available(),
+                progress: true,
+            };
+            avatargen::train::run(&options)?;
+            eprintln!("wrote {}", options.out.display());
+            Ok(())
+        }
         Command::Demo {
             out,
             views,
@@ -266,7 +339,7 @@ fn body(args: BodyArgs) -> Result<()> {
     let colours = vec![SKIN_COLOUR; mesh.positions.len()];
     let mut coloured = mesh.clone();
     coloured.colors = Some(colours.clone());
-    avatargen_geometry::io::write_mesh(&args.out.join("body.glb"), &coloured)?;
+    avatargen_geometry::io::write_mesh(args.out.join("body.glb"), &coloured)?;
     let settings = PreviewSettings {
         resolution: args.resolution,
         ..PreviewSettings::default()

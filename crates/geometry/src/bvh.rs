@@ -4,13 +4,22 @@
 //! The posed body changes with every sample, so the hierarchy is rebuilt per body and the
 //! build is kept to a few linear passes: each node splits its triangles at the median
 //! centroid along the longest axis of the centroids (`select_nth_unstable`), leaves hold
-//! at most [`LEAF_TRIANGLES`] triangles, nodes live in one flat pre-order array. The
-//! connectivity the sign needs ([`MeshTopology`]) depends only on the index buffer and
-//! can be computed once and shared by every pose ([`Bvh::build_with_topology`]).
+//! at most [`LEAF_TRIANGLES`] triangles, nodes live in one flat pre-order array with both
+//! children's boxes in each node, and large ranges build their halves in parallel.
+//! [`Bvh::rebuild`] reuses the storage for the next pose. The connectivity the sign
+//! needs ([`MeshTopology`]) depends only on the index buffer and is computed once and
+//! shared by every pose ([`Bvh::build_with_topology`]); what only some queries need
+//! (winding-number dipoles, vertex pseudo-normals, per-triangle sheet values) is computed
+//! on first use.
 //!
-//! Submodules: `triangle` (per-triangle primitives), `topology`, `winding` (fast
-//! winding numbers), `sign` (signed distance), `testing` (test meshes, brute forces).
+//! All batched queries split their input into fixed chunks over the rayon pool and give
+//! the same answers as one-by-one queries.
+//!
+//! Submodules: `boxtree` (the tree shared with the k-d tree), `triangle` (per-triangle
+//! primitives), `topology`, `winding` (fast winding numbers), `sign` (signed distance),
+//! `testing` (test meshes, samplers, brute forces).
 
+pub(crate) mod boxtree;
 mod sign;
 #[doc(hidden)]
 pub mod testing;
@@ -18,84 +27,59 @@ mod topology;
 mod triangle;
 mod winding;
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use rayon::prelude::*;
+
+use boxtree::{larger3, smaller3, BoxTree, Link, NearestVisitor, STACK_DEPTH};
 
 use crate::error::GeometryError;
 use crate::mesh::TriMesh;
 use crate::vec3::{self, Vec3};
 
-pub use sign::{SignMethod, SignedDistanceOptions};
+pub use sign::{SignMethod, SignedClosestPoint, SignedDistanceOptions};
 pub use topology::{MeshTopology, NO_TRIANGLE};
 pub use triangle::{
     closest_on_triangle, ray_triangle, solid_angle_fraction, Feature, TriangleClosest,
 };
 pub use winding::DEFAULT_BETA;
 
-/// Largest number of triangles in a leaf.
-pub const LEAF_TRIANGLES: usize = 4;
+/// Largest number of triangles in a leaf. Leaf triangles are screened by their own boxes
+/// before the exact closest-point test, which makes bigger leaves cheap: 8 measured ~5%
+/// faster per query than 4 on the body-like mesh and saves a level of the build.
+pub const LEAF_TRIANGLES: usize = 8;
 
 /// Queries handed to one rayon task (see the k-d tree's chunk for the trade-off).
 const QUERY_CHUNK: usize = 1024;
 
-/// Depth of the traversal stacks. A median split halves every range, so a tree over
-/// fewer than 2^32 triangles is under 32 levels deep and a stack of 64 never overflows.
-const STACK_DEPTH: usize = 64;
-
-/// One node: a box and either two children or a run of triangles.
-///
-/// `count == 0`: inner node, left child at the next index, right child at `offset`.
-/// `count > 0`: leaf holding triangles `offset..offset + count` in leaf order.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Node {
+/// Parameter `t` where a ray enters box `[lo, hi]` within `[t_min, t_max]`, `None` when
+/// it misses. `inverse` is 1 / direction per axis, infinite for zero components: a ray
+/// parallel to a slab is inside it everywhere or nowhere, and is tested as such rather
+/// than through the NaN that `0 * inf` gives for an origin on the slab's plane.
+#[inline]
+fn ray_enters_box(
     lo: Vec3,
-    count: u32,
     hi: Vec3,
-    offset: u32,
-}
-
-impl Node {
-    #[inline]
-    fn is_leaf(&self) -> bool {
-        self.count > 0
-    }
-
-    #[inline]
-    fn triangle_range(&self) -> std::ops::Range<usize> {
-        self.offset as usize..(self.offset + self.count) as usize
-    }
-
-    /// Squared distance from `q` to the box (zero inside).
-    #[inline]
-    fn distance_squared(&self, q: Vec3) -> f32 {
-        let mut d2 = 0.0;
-        for axis in 0..3 {
-            let below = self.lo[axis] - q[axis];
-            let above = q[axis] - self.hi[axis];
-            let d = below.max(above).max(0.0);
-            d2 += d * d;
+    origin: Vec3,
+    inverse: Vec3,
+    t_min: f32,
+    t_max: f32,
+) -> Option<f32> {
+    let mut enter = t_min;
+    let mut exit = t_max;
+    for axis in 0..3 {
+        if inverse[axis].is_infinite() {
+            if origin[axis] < lo[axis] || origin[axis] > hi[axis] {
+                return None;
+            }
+            continue;
         }
-        d2
+        let t0 = (lo[axis] - origin[axis]) * inverse[axis];
+        let t1 = (hi[axis] - origin[axis]) * inverse[axis];
+        enter = enter.max(t0.min(t1));
+        exit = exit.min(t0.max(t1));
     }
-
-    /// Parameter interval `[enter, exit]` of a ray inside the box, clipped to
-    /// `[t_min, t_max]`; `None` when the ray misses. `inverse` is 1 / direction per axis
-    /// (infinite for zero components, which the min/max below absorb).
-    #[inline]
-    fn ray_interval(&self, origin: Vec3, inverse: Vec3, t_min: f32, t_max: f32) -> Option<f32> {
-        let mut enter = t_min;
-        let mut exit = t_max;
-        for axis in 0..3 {
-            let t0 = (self.lo[axis] - origin[axis]) * inverse[axis];
-            let t1 = (self.hi[axis] - origin[axis]) * inverse[axis];
-            // `min`/`max` ignore the NaN of 0 * inf (origin on a slab plane, direction
-            // parallel to it), which keeps such rays inside that slab, as they are.
-            enter = enter.max(t0.min(t1));
-            exit = exit.min(t0.max(t1));
-        }
-        (enter <= exit).then_some(enter)
-    }
+    (enter <= exit).then_some(enter)
 }
 
 /// The closest point of a mesh to a query.
@@ -134,87 +118,108 @@ pub struct RayHit {
 /// BVH over the triangles of one mesh, with what signed distance and winding numbers
 /// need.
 ///
-/// Invariant: `corners[i]` are the corner positions of mesh triangle `ids[i]` (leaf
-/// order); every leaf's triangles form a run of `corners`; each node's box holds all
-/// its triangles; `dipoles[n]` summarises node `n`'s triangles; `topology` matches the
-/// mesh.
+/// Invariant: `corners[i]` are the corner positions of mesh triangle `items[i].1` (leaf
+/// order), which the tree's item ranges index, and `positions_of_ids` inverts that;
+/// `topology` matches the mesh. What only some queries need (winding-number dipoles,
+/// vertex pseudo-normals, sheet values) is computed on first use, so the build itself
+/// stays a few linear passes.
 #[derive(Debug)]
 pub struct Bvh {
-    nodes: Vec<Node>,
+    tree: BoxTree,
+    /// (centroid, mesh triangle) in leaf order; the build's work array, kept for rebuilds.
+    items: Vec<(Vec3, u32)>,
     corners: Vec<[Vec3; 3]>,
-    ids: Vec<u32>,
-    /// Leaf position of each mesh triangle (inverse of `ids`).
+    /// Leaf position of each mesh triangle (inverse of `items[i].1`).
     positions_of_ids: Vec<u32>,
-    dipoles: Vec<winding::Dipole>,
+    winding: OnceLock<winding::WindingData>,
     topology: Arc<MeshTopology>,
     sign: sign::SignData,
 }
 
 impl Bvh {
-    /// Builds the hierarchy and the sign data for `mesh` (validated first), computing its
-    /// connectivity. For many poses of one mesh, compute a [`MeshTopology`] once and use
-    /// [`Bvh::build_with_topology`].
+    /// Builds the hierarchy for `mesh` (validated first), computing its connectivity. For
+    /// many poses of one mesh, compute a [`MeshTopology`] once and use
+    /// [`Bvh::build_with_topology`] or [`Bvh::rebuild`].
     pub fn build(mesh: &TriMesh) -> Result<Bvh, GeometryError> {
-        mesh.validate()?;
-        let topology = Arc::new(MeshTopology::new(mesh));
-        Self::build_checked(mesh, topology)
+        let topology = Arc::new(MeshTopology::new(mesh)?);
+        Self::build_with_topology(mesh, topology)
     }
 
     /// Builds the hierarchy reusing `topology`, which must have been computed for a mesh
-    /// with the same index buffer (checked: a mismatch is an error).
+    /// with the same index buffer and vertex count (checked: a mismatch is an error). Only
+    /// the vertex positions are checked beyond that (finite); triangles that a pose
+    /// squeezes to zero area are tolerated by every query.
     pub fn build_with_topology(
         mesh: &TriMesh,
         topology: Arc<MeshTopology>,
     ) -> Result<Bvh, GeometryError> {
-        mesh.validate()?;
-        if !topology.matches(mesh) {
+        let mut bvh = Bvh {
+            tree: BoxTree::empty(),
+            items: Vec::new(),
+            corners: Vec::new(),
+            positions_of_ids: Vec::new(),
+            winding: OnceLock::new(),
+            sign: sign::SignData::new(0, 0),
+            topology,
+        };
+        bvh.rebuild(mesh)?;
+        Ok(bvh)
+    }
+
+    /// Rebuilds for a new pose of the same mesh (same triangles and vertex count as this
+    /// hierarchy's topology) in this hierarchy's storage. On error `self` is unchanged.
+    pub fn rebuild(&mut self, mesh: &TriMesh) -> Result<(), GeometryError> {
+        if !self.topology.matches(mesh) {
             return Err(GeometryError::Invalid(
                 "the mesh topology given to the BVH was computed for other triangles".into(),
             ));
         }
-        Self::build_checked(mesh, topology)
+        if let Some(index) = mesh
+            .positions
+            .iter()
+            .position(|p| !p.iter().all(|c| c.is_finite()))
+        {
+            return Err(GeometryError::NonFiniteVertex {
+                index,
+                value: mesh.positions[index],
+            });
+        }
+        let corners_of = |t: u32| mesh.triangles[t as usize].map(|v| mesh.positions[v as usize]);
+        self.items.clear();
+        self.items
+            .extend(mesh.triangles.iter().enumerate().map(|(t, corners)| {
+                let [a, b, c] = corners.map(|v| mesh.positions[v as usize]);
+                (
+                    vec3::scale(vec3::add(vec3::add(a, b), c), 1.0 / 3.0),
+                    t as u32,
+                )
+            }));
+        self.corners.resize(self.items.len(), [[0.0; 3]; 3]);
+        self.tree
+            .rebuild(&mut self.items, &mut self.corners, LEAF_TRIANGLES, &|t| {
+                let [a, b, c] = corners_of(t);
+                let lo = smaller3(smaller3(a, b), c);
+                let hi = larger3(larger3(a, b), c);
+                (lo, hi, [a, b, c])
+            });
+        self.positions_of_ids.resize(self.items.len(), 0);
+        for (position, &(_, t)) in self.items.iter().enumerate() {
+            self.positions_of_ids[t as usize] = position as u32;
+        }
+        self.winding = OnceLock::new();
+        self.sign = sign::SignData::new(mesh.positions.len(), self.items.len());
+        Ok(())
     }
 
-    fn build_checked(mesh: &TriMesh, topology: Arc<MeshTopology>) -> Result<Bvh, GeometryError> {
-        if mesh.triangles.len() >= u32::MAX as usize {
-            return Err(GeometryError::Invalid(format!(
-                "a BVH holds fewer than {} triangles, got {}",
-                u32::MAX,
-                mesh.triangles.len()
-            )));
-        }
-        let triangle_corners: Vec<[Vec3; 3]> = (0..mesh.triangles.len())
-            .map(|t| mesh.triangle_vertices(t))
-            .collect();
-        let mut items: Vec<(Vec3, u32)> = triangle_corners
-            .iter()
-            .enumerate()
-            .map(|(t, &[a, b, c])| (vec3::scale(vec3::add(vec3::add(a, b), c), 1.0 / 3.0), t as u32))
-            .collect();
-        let mut nodes = Vec::with_capacity(2 * mesh.triangles.len() / LEAF_TRIANGLES * 2 + 1);
-        build_range(&mut items, 0, &triangle_corners, &mut nodes);
-        let ids: Vec<u32> = items.iter().map(|&(_, t)| t).collect();
-        let corners: Vec<[Vec3; 3]> = ids.iter().map(|&t| triangle_corners[t as usize]).collect();
-        let mut positions_of_ids = vec![0u32; ids.len()];
-        for (position, &t) in ids.iter().enumerate() {
-            positions_of_ids[t as usize] = position as u32;
-        }
-        let dipoles = winding::node_dipoles(&nodes, &corners);
-        let sign = sign::SignData::new(mesh, &triangle_corners, &topology);
-        Ok(Bvh {
-            nodes,
-            corners,
-            ids,
-            positions_of_ids,
-            dipoles,
-            topology,
-            sign,
-        })
+    /// Mesh triangle at leaf position `position`.
+    #[inline]
+    fn id(&self, position: usize) -> u32 {
+        self.items[position].1
     }
 
     /// Number of triangles.
     pub fn triangle_count(&self) -> usize {
-        self.ids.len()
+        self.items.len()
     }
 
     /// Connectivity used by the sign, for building the next pose of the same mesh.
@@ -235,9 +240,8 @@ impl Bvh {
             return None;
         }
         let (position, found) = self.closest_in_tree(query, max_distance * max_distance)?;
-        let triangle = self.ids[position];
         Some(ClosestPoint {
-            triangle,
+            triangle: self.id(position),
             feature: found.feature,
             barycentric: found.barycentric,
             point: found.point,
@@ -265,81 +269,59 @@ impl Bvh {
         Ok(out)
     }
 
-    /// Depth-first search, nearer child first, pruning boxes farther than the best so far.
-    /// Returns the leaf position of the best triangle with its closest point.
+    /// Nearest-first search; returns the leaf position of the best triangle with its
+    /// closest point.
     fn closest_in_tree(&self, q: Vec3, bound_squared: f32) -> Option<(usize, TriangleClosest)> {
-        let mut best: Option<(usize, TriangleClosest)> = None;
-        let mut best_d2 = bound_squared;
-        let root_d2 = self.nodes[0].distance_squared(q);
-        if !(root_d2 <= best_d2) {
-            return None;
-        }
-        let mut stack = [(0u32, 0.0f32); STACK_DEPTH];
-        stack[0] = (0, root_d2);
-        let mut depth = 1;
-        while depth > 0 {
-            depth -= 1;
-            let (index, box_d2) = stack[depth];
-            if box_d2 > best_d2 {
-                continue;
-            }
-            let node = self.nodes[index as usize];
-            if node.is_leaf() {
-                for position in node.triangle_range() {
-                    let c = closest_on_triangle(q, self.corners[position]);
-                    if c.distance_squared < best_d2
-                        || (best.is_none() && c.distance_squared <= best_d2)
-                    {
-                        best_d2 = c.distance_squared;
-                        best = Some((position, c));
-                    }
-                }
-                continue;
-            }
-            let (left, right) = (index + 1, node.offset);
-            let left_d2 = self.nodes[left as usize].distance_squared(q);
-            let right_d2 = self.nodes[right as usize].distance_squared(q);
-            let (near, near_d2, far, far_d2) = if left_d2 <= right_d2 {
-                (left, left_d2, right, right_d2)
-            } else {
-                (right, right_d2, left, left_d2)
-            };
-            if far_d2 <= best_d2 {
-                stack[depth] = (far, far_d2);
-                depth += 1;
-            }
-            if near_d2 <= best_d2 {
-                stack[depth] = (near, near_d2);
-                depth += 1;
-            }
-        }
-        best
+        let mut visitor = ClosestTriangle {
+            q,
+            corners: &self.corners,
+            bound_squared,
+            best: None,
+        };
+        self.tree.nearest_first(q, &mut visitor);
+        visitor.best
     }
 
     /// First hit of `ray` with any triangle (either side), `None` when it misses, the ray
     /// is not finite or its direction is zero.
     pub fn first_hit(&self, ray: &Ray) -> Option<RayHit> {
-        let finite = ray.origin.iter().chain(&ray.direction).all(|c| c.is_finite());
-        if !finite || vec3::norm_squared(ray.direction) == 0.0 || !(ray.t_min <= ray.t_max) {
+        let finite = ray
+            .origin
+            .iter()
+            .chain(&ray.direction)
+            .all(|c| c.is_finite());
+        if !finite
+            || vec3::norm_squared(ray.direction) == 0.0
+            || ray.t_min.is_nan()
+            || ray.t_max.is_nan()
+            || ray.t_min > ray.t_max
+        {
             return None;
         }
         let inverse = ray.direction.map(|d| 1.0 / d);
         let mut best: Option<(usize, f32, [f32; 3])> = None;
         let mut t_max = ray.t_max;
-        let mut stack = [0u32; STACK_DEPTH];
+        let tree = &self.tree;
+        let mut stack = [Link::default(); STACK_DEPTH];
         let mut depth = 0;
-        if self.nodes[0]
-            .ray_interval(ray.origin, inverse, ray.t_min, t_max)
-            .is_some()
+        if ray_enters_box(
+            tree.root_lo,
+            tree.root_hi,
+            ray.origin,
+            inverse,
+            ray.t_min,
+            t_max,
+        )
+        .is_some()
         {
+            stack[0] = tree.root;
             depth = 1;
         }
         while depth > 0 {
             depth -= 1;
-            let index = stack[depth];
-            let node = self.nodes[index as usize];
-            if node.is_leaf() {
-                for position in node.triangle_range() {
+            let link = stack[depth];
+            if link.is_leaf() {
+                for position in link.items() {
                     if let Some((t, barycentric)) =
                         ray_triangle(ray.origin, ray.direction, self.corners[position])
                     {
@@ -351,34 +333,36 @@ impl Bvh {
                 }
                 continue;
             }
-            let (left, right) = (index + 1, node.offset);
-            let enter_left =
-                self.nodes[left as usize].ray_interval(ray.origin, inverse, ray.t_min, t_max);
-            let enter_right =
-                self.nodes[right as usize].ray_interval(ray.origin, inverse, ray.t_min, t_max);
+            let node = &tree.nodes[link.first as usize];
+            let enter = [0, 1].map(|c| {
+                ray_enters_box(
+                    node.lo[c], node.hi[c], ray.origin, inverse, ray.t_min, t_max,
+                )
+            });
             // Push the farther child first so the nearer one is searched first and shrinks
-            // `t_max` for the other.
-            match (enter_left, enter_right) {
-                (Some(l), Some(r)) => {
-                    let (near, far) = if l <= r { (left, right) } else { (right, left) };
-                    stack[depth] = far;
-                    stack[depth + 1] = near;
+            // `t_max` for the other. A child pushed before `t_max` shrank is searched with
+            // the smaller `t_max` (triangle hits beyond it are rejected), just less pruned.
+            match enter {
+                [Some(l), Some(r)] => {
+                    let near = usize::from(r < l);
+                    stack[depth] = node.child[1 - near];
+                    stack[depth + 1] = node.child[near];
                     depth += 2;
                 }
-                (Some(_), None) => {
-                    stack[depth] = left;
+                [Some(_), None] => {
+                    stack[depth] = node.child[0];
                     depth += 1;
                 }
-                (None, Some(_)) => {
-                    stack[depth] = right;
+                [None, Some(_)] => {
+                    stack[depth] = node.child[1];
                     depth += 1;
                 }
-                (None, None) => {}
+                [None, None] => {}
             }
         }
         best.map(|(position, t, barycentric)| RayHit {
             t,
-            triangle: self.ids[position],
+            triangle: self.id(position),
             barycentric,
         })
     }
@@ -399,75 +383,70 @@ impl Bvh {
     /// Calls `visit` with the leaf position of every triangle whose node box overlaps the
     /// box `[lo, hi]`.
     fn for_each_overlapping(&self, lo: Vec3, hi: Vec3, mut visit: impl FnMut(usize)) {
-        let mut stack = [0u32; STACK_DEPTH];
+        let overlaps = |l: Vec3, h: Vec3| (0..3).all(|a| l[a] <= hi[a] && lo[a] <= h[a]);
+        let tree = &self.tree;
+        if !overlaps(tree.root_lo, tree.root_hi) {
+            return;
+        }
+        let mut stack = [Link::default(); STACK_DEPTH];
+        stack[0] = tree.root;
         let mut depth = 1;
         while depth > 0 {
             depth -= 1;
-            let index = stack[depth];
-            let node = self.nodes[index as usize];
-            let overlaps = (0..3).all(|a| node.lo[a] <= hi[a] && lo[a] <= node.hi[a]);
-            if !overlaps {
+            let link = stack[depth];
+            if link.is_leaf() {
+                link.items().for_each(&mut visit);
                 continue;
             }
-            if node.is_leaf() {
-                node.triangle_range().for_each(&mut visit);
-            } else {
-                stack[depth] = index + 1;
-                stack[depth + 1] = node.offset;
-                depth += 2;
+            let node = &tree.nodes[link.first as usize];
+            for c in 0..2 {
+                if overlaps(node.lo[c], node.hi[c]) {
+                    stack[depth] = node.child[c];
+                    depth += 1;
+                }
             }
         }
     }
 }
 
-/// Recursively splits `items` (centroid, triangle), which start at leaf position
-/// `offset`, appends their nodes in pre-order and returns their box.
-fn build_range(
-    items: &mut [(Vec3, u32)],
-    offset: usize,
-    corners: &[[Vec3; 3]],
-    nodes: &mut Vec<Node>,
-) -> (Vec3, Vec3) {
-    let me = nodes.len();
-    if items.len() <= LEAF_TRIANGLES {
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
-        for &(_, t) in items.iter() {
-            for p in corners[t as usize] {
-                lo = vec3::min(lo, p);
-                hi = vec3::max(hi, p);
+/// Nearest-first visitor keeping the closest triangle so far.
+struct ClosestTriangle<'a> {
+    q: Vec3,
+    corners: &'a [[Vec3; 3]],
+    bound_squared: f32,
+    best: Option<(usize, TriangleClosest)>,
+}
+
+impl NearestVisitor for ClosestTriangle<'_> {
+    #[inline]
+    fn bound(&self) -> f32 {
+        self.best
+            .map_or(self.bound_squared, |(_, c)| c.distance_squared)
+    }
+
+    #[inline]
+    fn visit_leaf(&mut self, items: std::ops::Range<usize>) {
+        for position in items {
+            let [a, b, c] = self.corners[position];
+            // The triangle's own box is a cheap lower bound that spares most exact tests
+            // (about 60% on the body-like mesh in the 15 cm band).
+            let lo = smaller3(smaller3(a, b), c);
+            let hi = larger3(larger3(a, b), c);
+            if boxtree::box_distance_squared(lo, hi, self.q) > self.bound() {
+                continue;
+            }
+            let c = closest_on_triangle(self.q, [a, b, c]);
+            // Strictly closer replaces; the first triangle within the bound is taken even
+            // at exactly the bound, so "within max distance" is inclusive.
+            if c.distance_squared <= self.bound()
+                && self
+                    .best
+                    .is_none_or(|(_, b)| c.distance_squared < b.distance_squared)
+            {
+                self.best = Some((position, c));
             }
         }
-        nodes.push(Node {
-            lo,
-            count: items.len() as u32,
-            hi,
-            offset: offset as u32,
-        });
-        return (lo, hi);
     }
-    let axis = crate::kdtree::longest_axis(items.iter().map(|(c, _)| *c));
-    let mid = items.len() / 2;
-    // Centroids of a validated mesh are finite, so `total_cmp` is the numeric order.
-    items.select_nth_unstable_by(mid, |a, b| a.0[axis].total_cmp(&b.0[axis]));
-    nodes.push(Node {
-        lo: [0.0; 3],
-        count: 0,
-        hi: [0.0; 3],
-        offset: 0,
-    });
-    let (left, right) = items.split_at_mut(mid);
-    let (left_lo, left_hi) = build_range(left, offset, corners, nodes);
-    let right_index = nodes.len() as u32;
-    let (right_lo, right_hi) = build_range(right, offset + mid, corners, nodes);
-    let (lo, hi) = (vec3::min(left_lo, right_lo), vec3::max(left_hi, right_hi));
-    nodes[me] = Node {
-        lo,
-        count: 0,
-        hi,
-        offset: right_index,
-    };
-    (lo, hi)
 }
 
 /// The distance bound an optional maximum stands for (`+inf` without one).

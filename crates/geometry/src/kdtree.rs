@@ -3,7 +3,10 @@
 //!
 //! The tree is rebuilt for every posed body, so the build is a handful of linear passes:
 //! median splits with `select_nth_unstable` on the longest axis of each range, leaf
-//! buckets of at most [`LEAF_SIZE`] points, one flat node array, no per-node allocation.
+//! buckets of at most [`LEAF_SIZE`] points, one flat node array holding both children's
+//! bounding boxes in each node, no per-node allocation; [`KdTree::rebuild`] reuses the
+//! storage for the next pose, and ranges of 4096 points or more build their halves in
+//! parallel. Queries are depth-first, nearer box first, pruned by box distance.
 //!
 //! # Result order and ties
 //!
@@ -24,6 +27,7 @@
 
 use rayon::prelude::*;
 
+use crate::bvh::boxtree::{BoxTree, NearestVisitor};
 use crate::error::GeometryError;
 use crate::vec3::{self, Vec3};
 
@@ -31,95 +35,68 @@ use crate::vec3::{self, Vec3};
 pub const FAR_INDEX: u32 = u32::MAX;
 /// Squared distance reported in slots that no neighbour within the radius fills.
 pub const FAR_DISTANCE: f32 = f32::INFINITY;
-/// Largest number of points in a leaf. Small buckets keep the distance work per visited
-/// leaf low; 8 measured best for 7k-20k body vertices and k = 1..8.
-pub const LEAF_SIZE: usize = 32;
+/// Largest number of points in a leaf. Scanning a few more points is cheaper than
+/// visiting more nodes: 16 measured best (by ~5% over 8) for 10k body vertices, k = 1..4.
+pub const LEAF_SIZE: usize = 16;
 
 /// Queries handed to one rayon task: large enough to amortise task overhead, small
 /// enough to balance two to a few dozen cores on a million samples.
 const QUERY_CHUNK: usize = 2048;
 
-/// One node: the bounding box of its points and either two children or a run of points.
-///
-/// `count == 0`: inner node, left child at the next index (pre-order), right child at
-/// `offset`; along the axis the node was split on (the longest of its box), the left
-/// child's points are at most the median and the right child's at least. `count > 0`: leaf holding points `offset..offset + count`.
-///
-/// The box is what makes the search fast on body vertices: they lie on a surface, so the
-/// points of a k-d cell fill a thin slab of it, and the distance to their box is a far
-/// tighter bound than the distance to the cell.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Node {
-    lo: Vec3,
-    count: u32,
-    hi: Vec3,
-    offset: u32,
-}
-
-impl Node {
-    #[inline]
-    fn is_leaf(&self) -> bool {
-        self.count > 0
-    }
-
-    /// Squared distance from `q` to the box (zero inside).
-    #[inline]
-    fn distance_squared(&self, q: Vec3) -> f32 {
-        let mut d2 = 0.0;
-        for axis in 0..3 {
-            let d = (self.lo[axis] - q[axis]).max(q[axis] - self.hi[axis]).max(0.0);
-            d2 += d * d;
-        }
-        d2
-    }
-}
-
-/// Depth of the search stack: median splits keep a tree over fewer than 2^32 points under
-/// 32 levels, and depth-first search holds at most one pending sibling per level.
-const STACK_DEPTH: usize = 64;
-
 /// A k-d tree over a point set.
 ///
-/// Invariant: `points` is the input permuted into leaf order and `indices[i]` is the input
-/// index of `points[i]`; every node's points form one contiguous range inside its box;
-/// `nodes[0]` is the root.
+/// Each inner node splits its points at the median along the longest axis of their box
+/// and stores both children's boxes (the `BoxTree` shared with the BVH). The boxes are
+/// what make the search fast on body vertices: they lie on a surface, so the points of a
+/// k-d cell fill a thin slab of it, and the distance to their box is a far tighter bound
+/// than the distance to the cell.
+///
+/// Invariant: `items` holds every input point with its input index, permuted into leaf
+/// order, and the tree's item ranges index it.
 #[derive(Debug, Clone)]
 pub struct KdTree {
-    nodes: Vec<Node>,
-    points: Vec<Vec3>,
-    indices: Vec<u32>,
+    tree: BoxTree,
+    items: Vec<(Vec3, u32)>,
 }
 
 impl KdTree {
     /// Builds the tree. Errors when the set is empty, holds a non-finite coordinate or has
     /// `u32::MAX` points or more (indices are `u32` and `u32::MAX` means "far").
     pub fn build(points: &[Vec3]) -> Result<KdTree, GeometryError> {
+        let mut tree = KdTree {
+            tree: BoxTree::empty(),
+            items: Vec::new(),
+        };
+        tree.rebuild(points)?;
+        Ok(tree)
+    }
+
+    /// Rebuilds the tree for a new point set in the storage of this one (for the next
+    /// posed body: no allocation when the count is unchanged). On error the tree is left
+    /// unchanged.
+    pub fn rebuild(&mut self, points: &[Vec3]) -> Result<(), GeometryError> {
         validate_points(points)?;
-        let mut items: Vec<(Vec3, u32)> = points
-            .iter()
-            .enumerate()
-            .map(|(i, &p)| (p, i as u32))
-            .collect();
-        // A balanced tree over n points with buckets of LEAF_SIZE has under 2n/LEAF_SIZE*2
-        // nodes; reserving avoids regrowth during the build.
-        let mut nodes = Vec::with_capacity(4 * points.len() / LEAF_SIZE + 1);
-        build_range(&mut items, 0, &mut nodes);
-        let (points, indices) = items.into_iter().unzip();
-        Ok(KdTree {
-            nodes,
-            points,
-            indices,
-        })
+        self.items.clear();
+        self.items
+            .extend(points.iter().enumerate().map(|(i, &p)| (p, i as u32)));
+        // Points need no per-leaf output: a slice of `()` costs no memory.
+        let mut no_outputs = vec![(); points.len()];
+        self.tree
+            .rebuild(&mut self.items, &mut no_outputs, LEAF_SIZE, &|i| {
+                let p = points[i as usize];
+                (p, p, ())
+            });
+        Ok(())
     }
 
     /// Number of points in the tree.
     pub fn len(&self) -> usize {
-        self.points.len()
+        self.items.len()
     }
 
     /// Always false: a tree holds at least one point.
     pub fn is_empty(&self) -> bool {
-        self.points.is_empty()
+        self.items.is_empty()
     }
 
     /// The nearest point: its input index and squared distance (ties to the smaller
@@ -238,49 +215,35 @@ impl KdTree {
         Ok(())
     }
 
-    /// Depth-first search, nearer child first, skipping subtrees whose box lies farther
-    /// than `collector.bound()`. Boxes at exactly the bound are still searched: a point
-    /// there with a smaller index wins the tie.
+    /// Offers every point of the leaves the search reaches to `collector`.
     #[inline]
     fn search<C: Collector>(&self, q: Vec3, collector: &mut C) {
-        let root_d2 = self.nodes[0].distance_squared(q);
-        if root_d2 > collector.bound() {
-            return;
-        }
-        let mut stack = [(0u32, 0.0f32); STACK_DEPTH];
-        stack[0] = (0, root_d2);
-        let mut depth = 1;
-        while depth > 0 {
-            depth -= 1;
-            let (index, box_d2) = stack[depth];
-            if box_d2 > collector.bound() {
-                continue;
-            }
-            let node = self.nodes[index as usize];
-            if node.is_leaf() {
-                let range = node.offset as usize..(node.offset + node.count) as usize;
-                for (p, &i) in self.points[range.clone()].iter().zip(&self.indices[range]) {
-                    collector.offer(vec3::distance_squared(q, *p), i);
-                }
-                continue;
-            }
-            let (left, right) = (index + 1, node.offset);
-            let left_d2 = self.nodes[left as usize].distance_squared(q);
-            let right_d2 = self.nodes[right as usize].distance_squared(q);
-            let (near, near_d2, far, far_d2) = if left_d2 <= right_d2 {
-                (left, left_d2, right, right_d2)
-            } else {
-                (right, right_d2, left, left_d2)
-            };
-            let bound = collector.bound();
-            if far_d2 <= bound {
-                stack[depth] = (far, far_d2);
-                depth += 1;
-            }
-            if near_d2 <= bound {
-                stack[depth] = (near, near_d2);
-                depth += 1;
-            }
+        let mut visitor = LeafScan {
+            q,
+            items: &self.items,
+            collector,
+        };
+        self.tree.nearest_first(q, &mut visitor);
+    }
+}
+
+/// Adapts a [`Collector`] to the box tree's leaf visits.
+struct LeafScan<'a, C> {
+    q: Vec3,
+    items: &'a [(Vec3, u32)],
+    collector: &'a mut C,
+}
+
+impl<C: Collector> NearestVisitor for LeafScan<'_, C> {
+    #[inline]
+    fn bound(&self) -> f32 {
+        self.collector.bound()
+    }
+
+    #[inline]
+    fn visit_leaf(&mut self, items: std::ops::Range<usize>) {
+        for &(p, i) in &self.items[items] {
+            self.collector.offer(vec3::distance_squared(self.q, p), i);
         }
     }
 }
@@ -377,68 +340,6 @@ impl Collector for Found<'_> {
         }
         self.index[slot] = index;
         self.distance_squared[slot] = d2;
-    }
-}
-
-/// Recursively splits `items` (which start at `offset` in the final point order),
-/// appends their nodes in pre-order and returns their bounding box.
-fn build_range(items: &mut [(Vec3, u32)], offset: usize, nodes: &mut Vec<Node>) -> (Vec3, Vec3) {
-    let me = nodes.len();
-    nodes.push(Node {
-        lo: [0.0; 3],
-        count: 0,
-        hi: [0.0; 3],
-        offset: 0,
-    });
-    if items.len() <= LEAF_SIZE {
-        let (lo, hi) = bounds(items.iter().map(|(p, _)| *p));
-        nodes[me] = Node {
-            lo,
-            count: items.len() as u32,
-            hi,
-            offset: offset as u32,
-        };
-        return (lo, hi);
-    }
-    let axis = longest_axis(items.iter().map(|(p, _)| *p));
-    let mid = items.len() / 2;
-    // Coordinates are finite (checked in `build`), so `total_cmp` is the numeric order.
-    items.select_nth_unstable_by(mid, |a, b| a.0[axis].total_cmp(&b.0[axis]));
-    let (left, right) = items.split_at_mut(mid);
-    let (left_lo, left_hi) = build_range(left, offset, nodes);
-    let right_index = nodes.len() as u32;
-    let (right_lo, right_hi) = build_range(right, offset + mid, nodes);
-    let (lo, hi) = (vec3::min(left_lo, right_lo), vec3::max(left_hi, right_hi));
-    nodes[me] = Node {
-        lo,
-        count: 0,
-        hi,
-        offset: right_index,
-    };
-    (lo, hi)
-}
-
-/// Bounding box (min, max) of the points.
-fn bounds(points: impl Iterator<Item = Vec3>) -> (Vec3, Vec3) {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for p in points {
-        lo = vec3::min(lo, p);
-        hi = vec3::max(hi, p);
-    }
-    (lo, hi)
-}
-
-/// Axis (0, 1, 2) along which the points spread most.
-pub(crate) fn longest_axis(points: impl Iterator<Item = Vec3>) -> usize {
-    let (lo, hi) = bounds(points);
-    let extent = vec3::sub(hi, lo);
-    if extent[0] >= extent[1] && extent[0] >= extent[2] {
-        0
-    } else if extent[1] >= extent[2] {
-        1
-    } else {
-        2
     }
 }
 
@@ -574,6 +475,8 @@ mod tests {
         assert!(tree.knn_batch(&[[0.0; 3]], 1, Some(-1.0)).is_err());
         assert!(tree.knn_batch(&[[0.0; 3]], 1, Some(f32::NAN)).is_err());
         let mut short = [0f32; 1];
-        assert!(tree.knn([0.0; 3], None, &mut [0u32; 2], &mut short).is_err());
+        assert!(tree
+            .knn([0.0; 3], None, &mut [0u32; 2], &mut short)
+            .is_err());
     }
 }

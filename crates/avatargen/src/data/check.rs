@@ -181,7 +181,9 @@ pub fn check_dataset(path: &Path, options: &CheckOptions) -> Result<CheckReport>
 
 /// `data/name/` → `data/name.check.png`; `data/name.zip` → `data/name.check.png`.
 pub fn default_sheet_path(dataset: &Path) -> PathBuf {
-    let trimmed = dataset.components().as_path();
+    // Absolute first, so that `.` still names the folder (and the sheet lands beside it).
+    let absolute = std::fs::canonicalize(dataset).unwrap_or_else(|_| dataset.to_path_buf());
+    let trimmed = absolute.components().as_path();
     let stem = trimmed
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -198,8 +200,8 @@ pub fn spread_indices(len: usize, count: usize) -> Vec<usize> {
 
 /// Tile side on the sheet: small images are enlarged (nearest), big ones reduced.
 fn tile_side(resolution: usize) -> usize {
-    if resolution < 128 {
-        resolution * 128usize.div_ceil(resolution)
+    if resolution < 192 {
+        resolution * 256usize.div_ceil(resolution)
     } else if resolution > 256 {
         resolution / resolution.div_ceil(256)
     } else {

@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use tch::Tensor;
+use tch::{Device, Kind, Tensor};
 
 /// Settings of a [`BatchLoader`].
 #[derive(Debug, Clone)]
@@ -184,7 +184,15 @@ impl Worker {
         let b = self.batch_size;
         let r = self.dataset.resolution();
         let plane = r * r;
-        let mut images = vec![0.0f32; b * 3 * plane];
+        let (bi, ri) = (b as i64, r as i64);
+        // Decode straight into the batch tensor: building a Vec and copying it in
+        // (`Tensor::from_slice`) cost as much as decoding the PNGs at 512².
+        let images = Tensor::empty([bi, 3, ri, ri], (Kind::Float, Device::Cpu));
+        let len = b * 3 * plane;
+        // SAFETY: `images` was just allocated here as a contiguous CPU f32 tensor of
+        // exactly `len` elements; nothing else refers to its storage until it is
+        // returned, after the last use of `pixels`.
+        let pixels = unsafe { std::slice::from_raw_parts_mut(images.data_ptr() as *mut f32, len) };
         let mut cameras = Vec::with_capacity(b * 25);
         let mut bodies = Vec::with_capacity(b * BODY_VECTOR_LEN);
         let mut indices = Vec::with_capacity(b);
@@ -195,7 +203,7 @@ impl Worker {
             to_chw(
                 &image,
                 flip,
-                &mut images[slot * 3 * plane..(slot + 1) * 3 * plane],
+                &mut pixels[slot * 3 * plane..(slot + 1) * 3 * plane],
             );
             let label = &self.dataset.entry(index).label;
             if flip {
@@ -208,9 +216,8 @@ impl Worker {
             indices.push(index);
             flipped.push(flip);
         }
-        let (bi, ri) = (b as i64, r as i64);
         Ok(Batch {
-            images: Tensor::from_slice(&images).view([bi, 3, ri, ri]),
+            images,
             cameras: Tensor::from_slice(&cameras).view([bi, 25]),
             bodies: Tensor::from_slice(&bodies).view([bi, BODY_VECTOR_LEN as i64]),
             indices,
@@ -237,7 +244,7 @@ fn to_chw(image: &RgbImage, flip: bool, out: &mut [f32]) {
     for (row, ((r, g), b)) in rows.zip(outs) {
         let pixels = row.chunks_exact(3);
         let targets = r.iter_mut().zip(g.iter_mut()).zip(b.iter_mut());
-        let mut put = |((r, g), b): ((&mut f32, &mut f32), &mut f32), p: &[u8]| {
+        let put = |((r, g), b): ((&mut f32, &mut f32), &mut f32), p: &[u8]| {
             *r = lut[p[0] as usize];
             *g = lut[p[1] as usize];
             *b = lut[p[2] as usize];

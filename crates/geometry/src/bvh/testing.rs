@@ -5,7 +5,8 @@
 use std::collections::HashMap;
 
 use super::triangle::{closest_on_triangle, ray_triangle, TriangleClosest};
-use super::Ray;
+use super::{Bvh, Ray};
+use crate::error::GeometryError;
 use crate::mesh::TriMesh;
 use crate::vec3::{self, Vec3};
 
@@ -225,6 +226,60 @@ pub fn points_near_surface(mesh: &TriMesh, count: usize, band: f32, seed: u64) -
             vec3::add(on_surface, rng.in_ball(band))
         })
         .collect()
+}
+
+/// Samples along camera rays, as the renderer makes them, keeping those within `band` of
+/// the surface, in ray order (consecutive samples of a ray stay consecutive). Cameras sit
+/// 2.7 m from the mesh's centre at random heading; each ray aims at a random point of the
+/// bounding box and carries `samples_per_ray` evenly spaced samples across the box
+/// widened by `band`.
+pub fn ray_samples_near_surface(
+    mesh: &TriMesh,
+    count: usize,
+    samples_per_ray: usize,
+    band: f32,
+    seed: u64,
+) -> Result<Vec<Vec3>, GeometryError> {
+    let bvh = Bvh::build(mesh)?;
+    let (lo, hi) = mesh.bounds();
+    let (lo, hi) = (lo.map(|x| x - band), hi.map(|x| x + band));
+    let centre = vec3::scale(vec3::add(lo, hi), 0.5);
+    let mut rng = Rng::new(seed);
+    let mut samples = Vec::with_capacity(count);
+    let steps = samples_per_ray.max(1);
+    while samples.len() < count {
+        let heading = rng.range(0.0, std::f32::consts::TAU);
+        let origin = vec3::add(
+            centre,
+            [
+                2.7 * heading.sin(),
+                rng.range(-0.3, 0.3),
+                2.7 * heading.cos(),
+            ],
+        );
+        let target = [0, 1, 2].map(|a| rng.range(lo[a], hi[a]));
+        let direction = vec3::normalize(vec3::sub(target, origin));
+        // The ray's stretch inside the widened box, by slabs (no component is zero for a
+        // random direction; the box contains the target, so the stretch is not empty).
+        let (mut near, mut far) = (0.0f32, f32::INFINITY);
+        for a in 0..3 {
+            let t0 = (lo[a] - origin[a]) / direction[a];
+            let t1 = (hi[a] - origin[a]) / direction[a];
+            near = near.max(t0.min(t1));
+            far = far.min(t0.max(t1));
+        }
+        if near.is_nan() || near >= far || !far.is_finite() {
+            continue;
+        }
+        for step in 0..steps {
+            let t = near + (far - near) * (step as f32 + 0.5) / steps as f32;
+            let sample = vec3::add(origin, vec3::scale(direction, t));
+            if samples.len() < count && bvh.closest_point_within(sample, band).is_some() {
+                samples.push(sample);
+            }
+        }
+    }
+    Ok(samples)
 }
 
 /// Closest point over every triangle: `(triangle, closest)`, first of equals.

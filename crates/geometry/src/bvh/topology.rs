@@ -2,6 +2,7 @@
 //! each vertex. It depends only on the index buffer, which a posed body shares with every
 //! other pose, so it is computed once and reused by every per-pose [`super::Bvh`].
 
+use crate::error::GeometryError;
 use crate::mesh::TriMesh;
 
 /// Marks an edge with no unique, consistently oriented triangle across it.
@@ -25,8 +26,9 @@ pub struct MeshTopology {
 }
 
 impl MeshTopology {
-    /// Connectivity of `mesh`, which must satisfy the [`TriMesh`] invariant.
-    pub fn new(mesh: &TriMesh) -> MeshTopology {
+    /// Connectivity of `mesh`, which is validated first (see [`TriMesh::validate`]).
+    pub fn new(mesh: &TriMesh) -> Result<MeshTopology, GeometryError> {
+        mesh.validate()?;
         let vertex_count = mesh.positions.len();
         let (fan_start, fan) = vertex_fans(&mesh.triangles, vertex_count);
         let mut topology = MeshTopology {
@@ -43,7 +45,7 @@ impl MeshTopology {
         topology.vertex_is_manifold = (0..vertex_count)
             .map(|v| topology.fan_is_disc(v as u32))
             .collect();
-        topology
+        Ok(topology)
     }
 
     /// True when this topology was computed for `mesh`'s index buffer.

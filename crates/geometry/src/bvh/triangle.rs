@@ -28,6 +28,7 @@ pub struct TriangleClosest {
 /// "Real-Time Collision Detection", 5.1.5: each region test uses only dot products of
 /// edge vectors, so the regions are consistent with each other and the answer never
 /// leaves the triangle, even for slivers.
+#[inline]
 pub fn closest_on_triangle(p: Vec3, [a, b, c]: [Vec3; 3]) -> TriangleClosest {
     let ab = vec3::sub(b, a);
     let ac = vec3::sub(c, a);
@@ -78,6 +79,7 @@ pub fn closest_on_triangle(p: Vec3, [a, b, c]: [Vec3; 3]) -> TriangleClosest {
     closest_on_edges(p, [a, b, c])
 }
 
+#[inline]
 fn finish(p: Vec3, point: Vec3, barycentric: [f32; 3], feature: Feature) -> TriangleClosest {
     TriangleClosest {
         point,
@@ -135,7 +137,8 @@ pub fn ray_triangle(
     let det = vec3::dot(e1, p);
     // Relative test: `det` is |e1| |e2| |d| times the sine-like factor of the angle.
     let scale = vec3::norm(e1) * vec3::norm(e2) * vec3::norm(direction);
-    if !(det.abs() > 1e-10 * scale) {
+    let parallel = det.is_nan() || det.abs() <= 1e-10 * scale;
+    if parallel {
         return None;
     }
     let inverse = 1.0 / det;

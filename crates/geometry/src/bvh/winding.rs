@@ -18,8 +18,9 @@
 
 use rayon::prelude::*;
 
+use super::boxtree::{BoxTree, Link, STACK_DEPTH};
 use super::triangle::solid_angle_fraction;
-use super::{Bvh, Node, QUERY_CHUNK};
+use super::{Bvh, QUERY_CHUNK};
 use crate::vec3::{self, Vec3};
 
 /// Accuracy parameter of the fast winding number used by default (Barill et al. use 2).
@@ -38,25 +39,43 @@ pub(super) struct Dipole {
     radius: f32,
 }
 
-/// Dipoles of every node. Nodes are stored in pre-order, so children sit after their
-/// parent and a backward pass sees both children before the parent.
-pub(super) fn node_dipoles(nodes: &[Node], corners: &[[Vec3; 3]]) -> Vec<Dipole> {
+/// Dipoles of both children of every node (`children[n][c]`) and of the whole mesh.
+#[derive(Debug)]
+pub(super) struct WindingData {
+    children: Vec<[Dipole; 2]>,
+    root: Dipole,
+}
+
+/// Dipoles of both children of every node, and of the root. Nodes are stored in
+/// pre-order, so a node's children sit after it and a backward pass sees them first.
+pub(super) fn node_dipoles(tree: &BoxTree, corners: &[[Vec3; 3]]) -> WindingData {
     let empty = Dipole {
         centre: [0.0; 3],
         area_vector: [0.0; 3],
         area: 0.0,
         radius: 0.0,
     };
-    let mut dipoles = vec![empty; nodes.len()];
-    for i in (0..nodes.len()).rev() {
-        let node = nodes[i];
-        dipoles[i] = if node.is_leaf() {
-            leaf_dipole(&corners[node.triangle_range()])
+    let mut dipoles = vec![[empty; 2]; tree.nodes.len()];
+    let of_link = |link: Link, dipoles: &[[Dipole; 2]]| {
+        if link.is_leaf() {
+            leaf_dipole(&corners[link.items()])
         } else {
-            merge(dipoles[i + 1], dipoles[node.offset as usize])
-        };
+            let [left, right] = dipoles[link.first as usize];
+            merge(left, right)
+        }
+    };
+    for i in (0..tree.nodes.len()).rev() {
+        let children = tree.nodes[i].child;
+        dipoles[i] = [
+            of_link(children[0], &dipoles),
+            of_link(children[1], &dipoles),
+        ];
     }
-    dipoles
+    let root = of_link(tree.root, &dipoles);
+    WindingData {
+        children: dipoles,
+        root,
+    }
 }
 
 fn leaf_dipole(triangles: &[[Vec3; 3]]) -> Dipole {
@@ -147,14 +166,17 @@ impl Bvh {
     /// The traversal; `skip` leaves out one triangle (by leaf position), for evaluating
     /// the winding number on that triangle itself, where its own solid angle is undefined.
     pub(super) fn fast_winding_number(&self, q: Vec3, beta: f32, skip: Option<usize>) -> f32 {
+        let data = self
+            .winding
+            .get_or_init(|| node_dipoles(&self.tree, &self.corners));
         let beta_squared = beta * beta;
         let mut total = 0.0f32;
-        let mut stack = [0u32; 64];
+        let mut stack = [(Link::default(), data.root); STACK_DEPTH];
+        stack[0].0 = self.tree.root;
         let mut depth = 1;
         while depth > 0 {
             depth -= 1;
-            let index = stack[depth] as usize;
-            let dipole = &self.dipoles[index];
+            let (link, dipole) = stack[depth];
             let to_centre = vec3::sub(dipole.centre, q);
             let d2 = vec3::norm_squared(to_centre);
             if d2 > beta_squared * dipole.radius * dipole.radius {
@@ -165,18 +187,20 @@ impl Bvh {
                     * (0.25 * std::f32::consts::FRAC_1_PI);
                 continue;
             }
-            let node = self.nodes[index];
-            if node.is_leaf() {
-                for position in node.triangle_range() {
+            if link.is_leaf() {
+                for position in link.items() {
                     if skip != Some(position) {
                         total += solid_angle_fraction(q, self.corners[position]);
                     }
                 }
-            } else {
-                stack[depth] = index as u32 + 1;
-                stack[depth + 1] = node.offset;
-                depth += 2;
+                continue;
             }
+            let node = link.first as usize;
+            let children = self.tree.nodes[node].child;
+            let dipoles = data.children[node];
+            stack[depth] = (children[0], dipoles[0]);
+            stack[depth + 1] = (children[1], dipoles[1]);
+            depth += 2;
         }
         total
     }

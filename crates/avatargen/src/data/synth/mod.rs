@@ -36,7 +36,7 @@ use crate::image_io::{write_gray_png, write_png, RgbImage};
 use anyhow::{bail, Context, Result};
 use avatargen_body::model::{tensor_to_points, tensor_to_vec_f32};
 use avatargen_body::phenotype::{phenotype_betas, Phenotype};
-use avatargen_body::skeleton::{JOINT_NAMES, NUM_JOINTS};
+use avatargen_body::skeleton::JOINT_NAMES;
 use avatargen_body::{BodyModel, BodyParams, BodyPose};
 use avatargen_geometry::camera::Camera;
 use avatargen_geometry::raster::{rasterize, shade_lambert, LambertOptions, RasterOptions};
@@ -567,6 +567,3 @@ pub fn read_depth_png(path: &Path) -> Result<(usize, Vec<f32>)> {
         .collect();
     Ok((side, depth))
 }
-
-/// The number of joints in `joints2d.json` rows.
-pub const JOINTS2D: usize = NUM_JOINTS;
