@@ -112,6 +112,32 @@ pub struct SampleData {
     pub deformation: Tensor,
 }
 
+impl SampleData {
+    /// The samples of several bodies (or chunks) as one set, in order.
+    fn concatenate(parts: &[SampleData]) -> SampleData {
+        let cat = |field: fn(&SampleData) -> &Tensor| {
+            Tensor::cat(
+                &parts
+                    .iter()
+                    .map(|p| field(p).shallow_clone())
+                    .collect::<Vec<_>>(),
+                0,
+            )
+        };
+        SampleData {
+            leaves: parts
+                .iter()
+                .flat_map(|p| p.leaves.iter().map(Tensor::shallow_clone))
+                .collect(),
+            points: cat(|p| &p.points),
+            sdf: cat(|p| &p.sdf),
+            body_sdf: cat(|p| &p.body_sdf),
+            prior_target: cat(|p| &p.prior_target),
+            deformation: cat(|p| &p.deformation),
+        }
+    }
+}
+
 /// Where the renderer's time goes, for `avatargen bench generator`.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct RenderTimings {
@@ -243,47 +269,9 @@ pub fn render(
             .permute([0, 3, 1, 2])
             .contiguous()
     };
-    let samples = options.sample_data.then(|| SampleData {
-        leaves: samples
-            .iter()
-            .flat_map(|s| s.leaves.iter().map(|t| t.shallow_clone()))
-            .collect(),
-        points: Tensor::cat(
-            &samples
-                .iter()
-                .map(|s| s.points.shallow_clone())
-                .collect::<Vec<_>>(),
-            0,
-        ),
-        sdf: Tensor::cat(
-            &samples
-                .iter()
-                .map(|s| s.sdf.shallow_clone())
-                .collect::<Vec<_>>(),
-            0,
-        ),
-        body_sdf: Tensor::cat(
-            &samples
-                .iter()
-                .map(|s| s.body_sdf.shallow_clone())
-                .collect::<Vec<_>>(),
-            0,
-        ),
-        prior_target: Tensor::cat(
-            &samples
-                .iter()
-                .map(|s| s.prior_target.shallow_clone())
-                .collect::<Vec<_>>(),
-            0,
-        ),
-        deformation: Tensor::cat(
-            &samples
-                .iter()
-                .map(|s| s.deformation.shallow_clone())
-                .collect::<Vec<_>>(),
-            0,
-        ),
-    });
+    let samples = options
+        .sample_data
+        .then(|| SampleData::concatenate(&samples));
     Ok(Rendered {
         features: image(features),
         depth: image(depths.into_iter().map(|d| d.unsqueeze(-1)).collect()),
