@@ -14,6 +14,7 @@ pub mod decoder;
 pub mod deformation;
 pub mod demo;
 pub mod discriminator;
+pub mod evaluation;
 pub mod generate;
 pub mod generator;
 pub mod image_io;

@@ -45,10 +45,17 @@ enum Command {
     Demo {
         #[arg(long, default_value = "demo")]
         out: PathBuf,
-        #[arg(long, default_value_t = 6)]
-        views: usize,
-        #[arg(long, default_value_t = 192)]
+        /// Training time budget in minutes.
+        #[arg(long, default_value_t = 8.0)]
+        minutes: f64,
+        /// Synthetic images to train on.
+        #[arg(long, default_value_t = 256)]
+        images: usize,
+        #[arg(long, default_value_t = 64)]
         resolution: usize,
+        /// Only render the default body (no training).
+        #[arg(long)]
+        body_only: bool,
     },
 }
 
@@ -298,9 +305,23 @@ fn main() -> Result<()> {
         }
         Command::Demo {
             out,
-            views,
+            minutes,
+            images,
             resolution,
-        } => avatargen::demo::run_body_demo(&out, views, resolution),
+            body_only,
+        } => {
+            if body_only {
+                avatargen::demo::run_body_demo(&out, 6, 192)
+            } else {
+                avatargen::demo::run_demo(&avatargen::demo::DemoOptions {
+                    out,
+                    minutes,
+                    images,
+                    resolution,
+                    seed: 0,
+                })
+            }
+        }
     }
 }
 
