@@ -14,6 +14,8 @@ pub struct ClosestSurface {
     pub points: Vec<Vec3>,
     /// +1 outside, −1 inside.
     pub signs: Vec<f32>,
+    /// The signed distances themselves, from the same search.
+    pub distances: Vec<f32>,
 }
 
 impl ClosestSurface {
@@ -26,21 +28,25 @@ impl ClosestSurface {
             .zip(queries)
             .map(|(f, q)| f.closest.map_or(*q, |c| c.point))
             .collect();
-        let signs = found
+        let distances: Vec<f32> = found.iter().map(|f| f.signed_distance).collect();
+        let signs = distances
             .iter()
-            .map(|f| if f.signed_distance < 0.0 { -1.0 } else { 1.0 })
+            .map(|d| if *d < 0.0 { -1.0 } else { 1.0 })
             .collect();
-        Ok(ClosestSurface { points, signs })
+        Ok(ClosestSurface {
+            points,
+            signs,
+            distances,
+        })
     }
 
-    /// Signed distances as plain numbers, |q − c| with the sign.
-    pub fn distances(&self, queries: &[Vec3]) -> Vec<f32> {
-        queries
-            .iter()
-            .zip(&self.points)
-            .zip(&self.signs)
-            .map(|((q, c), s)| s * avatargen_geometry::vec3::distance_squared(*q, *c).sqrt())
-            .collect()
+    /// The same look-up restricted to the samples `keep` (indices into this one).
+    pub fn select(&self, keep: &[usize]) -> ClosestSurface {
+        ClosestSurface {
+            points: keep.iter().map(|&i| self.points[i]).collect(),
+            signs: keep.iter().map(|&i| self.signs[i]).collect(),
+            distances: keep.iter().map(|&i| self.distances[i]).collect(),
+        }
     }
 
     /// d_o (M,) for sample tensors (M, 3) at the queries this was found for.

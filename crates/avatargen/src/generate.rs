@@ -4,13 +4,11 @@
 use crate::generator::GenerateOptions;
 use crate::image_io::{grid, images_from_tensor, write_gif, write_png, RgbImage};
 use crate::model::{portrait_camera, GeneratorModel};
-use crate::posed_body::PosedBodies;
 use anyhow::{Context, Result};
 use avatargen_body::BodyPose;
 use avatargen_geometry::camera::Camera;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
-use tch::Tensor;
 
 #[derive(Debug, Clone)]
 pub struct GenerateRequest {
@@ -51,17 +49,19 @@ pub fn turntable_cameras(
     pose: &BodyPose,
     count: usize,
 ) -> Result<Vec<Camera>> {
-    let body = Tensor::from_slice(&pose.to_vector())
-        .view([1, -1])
-        .to_device(model.device());
-    let bodies = PosedBodies::new(&model.context, &body)?;
+    // Only the posed body's bounds are needed: no spatial trees.
+    let body_model = &model.context.model;
+    let params = avatargen_body::BodyParams::from_poses(
+        std::slice::from_ref(pose),
+        body_model.num_betas(),
+        body_model.device(),
+        tch::Kind::Float,
+    );
+    let vertices = tch::no_grad(|| body_model.forward(&params).vertices.get(0));
+    let bounds =
+        avatargen_geometry::vec3::bounds(&avatargen_body::model::tensor_to_points(&vertices));
     (0..count)
-        .map(|i| {
-            portrait_camera(
-                bodies.bounds[0],
-                i as f32 / count as f32 * std::f32::consts::TAU,
-            )
-        })
+        .map(|i| portrait_camera(bounds, i as f32 / count as f32 * std::f32::consts::TAU))
         .collect()
 }
 

@@ -7,13 +7,13 @@ use crate::renderer::{canonical_field_at_points, field_at_points};
 use anyhow::Result;
 use avatargen_body::model::tensor_to_vec_f32;
 use avatargen_body::BodyPose;
-use avatargen_geometry::bvh::{Bvh, SignedDistanceOptions};
+use avatargen_geometry::bvh::SignedDistanceOptions;
 use avatargen_geometry::marching_cubes::{marching_cubes, ScalarGrid};
 use avatargen_geometry::raster::srgb_to_linear;
-use avatargen_geometry::vec3::Vec3;
+use avatargen_geometry::vec3::{self, Vec3};
 use avatargen_geometry::TriMesh;
 use indicatif::{ProgressBar, ProgressStyle};
-use tch::{Device, Tensor};
+use tch::Tensor;
 
 /// Where to extract the avatar.
 #[derive(Debug, Clone)]
@@ -49,28 +49,25 @@ pub fn extract(
             .triplane(&ws, crate::stylegan::NoiseMode::Const);
         (ws, planes)
     });
-    let (bvh, body) = match space {
+    let body = match space {
         MeshSpace::Posed(pose) => {
             let body = Tensor::from_slice(&pose.to_vector())
                 .view([1, -1])
                 .to_device(device);
-            let bodies = PosedBodies::new(&model.context, &body)?;
-            let mesh = TriMesh::new(
-                bodies.vertices[0].clone(),
-                model.context.model.faces.clone(),
-            )?;
-            (Bvh::build(&mesh)?, Some((bodies, body)))
+            Some((PosedBodies::new(&model.context, &body)?, body))
         }
-        MeshSpace::Canonical => {
-            let vertices =
-                avatargen_body::model::tensor_to_points(&model.context.canonical.vertices);
-            (
-                Bvh::build(&TriMesh::new(vertices, model.context.model.faces.clone())?)?,
-                None,
-            )
-        }
+        MeshSpace::Canonical => None,
     };
-    let (lo, hi) = body_bounds(&body, model);
+    // The body's own BVH gives the SDF outside the band; both are built already.
+    let (bvh, (lo, hi)) = match &body {
+        Some((bodies, _)) => (&bodies.bvhs[0], bodies.bounds[0]),
+        None => (
+            &model.context.canonical_bvh,
+            vec3::bounds(&avatargen_body::model::tensor_to_points(
+                &model.context.canonical.vertices,
+            )),
+        ),
+    };
     let margin = cfg.ray_box_margin;
     let lo = lo.map(|v| v - margin);
     let hi = hi.map(|v| v + margin);
@@ -143,24 +140,4 @@ pub fn extract(
     }
     mesh.colors = Some(colours);
     Ok(mesh)
-}
-
-fn body_bounds(body: &Option<(PosedBodies, Tensor)>, model: &GeneratorModel) -> (Vec3, Vec3) {
-    match body {
-        Some((bodies, _)) => bodies.bounds[0],
-        None => {
-            let v = avatargen_body::model::tensor_to_points(
-                &model.context.canonical.vertices.to_device(Device::Cpu),
-            );
-            v.iter().fold(
-                ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-                |(lo, hi), p| {
-                    (
-                        avatargen_geometry::vec3::min(lo, *p),
-                        avatargen_geometry::vec3::max(hi, *p),
-                    )
-                },
-            )
-        }
-    }
 }

@@ -109,15 +109,7 @@ impl PosedBodies {
             trees.push(t);
             bvhs.push(h);
         }
-        let bounds = vertices
-            .iter()
-            .map(|v| {
-                v.iter().fold(
-                    ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-                    |(lo, hi), &p| (vec3::min(lo, p), vec3::max(hi, p)),
-                )
-            })
-            .collect();
+        let bounds = vertices.iter().map(|v| vec3::bounds(v)).collect();
         Ok(PosedBodies {
             output,
             rest_offsets,

@@ -34,10 +34,7 @@ impl Default for PreviewSettings {
 /// A camera at yaw `yaw` (0 = in front of the body, on +Z) whose view holds the whole
 /// bounding sphere of `points`.
 pub fn framing_camera(points: &[Vec3], yaw: f32, settings: &PreviewSettings) -> Result<Camera> {
-    let (lo, hi) = points.iter().fold(
-        ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-        |(lo, hi), &p| (vec3::min(lo, p), vec3::max(hi, p)),
-    );
+    let (lo, hi) = vec3::bounds(points);
     let centre = vec3::scale(vec3::add(lo, hi), 0.5);
     let radius = 0.5 * vec3::norm(vec3::sub(hi, lo));
     let half_fov = 0.5 * settings.fov_y_degrees.to_radians();

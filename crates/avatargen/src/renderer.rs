@@ -512,17 +512,13 @@ fn evaluate_samples(
     let started = Instant::now();
     let closest = ClosestSurface::find(&bodies.bvhs[b], &near_points)?;
     let kept: Vec<usize> = if options.cull {
-        let distances = closest.distances(&near_points);
         (0..near.len())
-            .filter(|&i| distances[i].abs() < cfg.cull_margin)
+            .filter(|&i| closest.distances[i].abs() < cfg.cull_margin)
             .collect()
     } else {
         (0..near.len()).collect()
     };
-    let closest = ClosestSurface {
-        points: kept.iter().map(|&i| closest.points[i]).collect(),
-        signs: kept.iter().map(|&i| closest.signs[i]).collect(),
-    };
+    let closest = closest.select(&kept);
     let kept_points: Vec<Vec3> = kept.iter().map(|&i| near_points[i]).collect();
     let sample_index: Vec<i64> = kept.iter().map(|&i| candidates[near[i]] as i64).collect();
     let lookup = lookup.select(&kept.iter().map(|&i| near[i]).collect::<Vec<_>>());
@@ -547,12 +543,7 @@ fn evaluate_samples(
             }),
         });
     }
-    let x = points_tensor(&kept_points, device);
-    let x = if options.sample_data {
-        x.set_requires_grad(true)
-    } else {
-        x
-    };
+    let x = points_tensor(&kept_points, device).set_requires_grad(options.sample_data);
     let values = field_values(
         field,
         context,

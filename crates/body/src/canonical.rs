@@ -35,14 +35,7 @@ impl CanonicalBox {
     /// Centred on the canonical body's bounds, half-extent the largest half-side times
     /// [`CANONICAL_BOX_MARGIN`].
     pub fn around(points: &[[f32; 3]]) -> Self {
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
-        for p in points {
-            for k in 0..3 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
+        let (lo, hi) = avatargen_geometry::vec3::bounds(points);
         let centre = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
         let half = (0..3).map(|k| 0.5 * (hi[k] - lo[k])).fold(0.0f32, f32::max);
         CanonicalBox {

@@ -87,13 +87,7 @@ impl TriMesh {
 
     /// Axis-aligned bounds (min, max) of the vertices.
     pub fn bounds(&self) -> (Vec3, Vec3) {
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
-        for &p in &self.positions {
-            lo = vec3::min(lo, p);
-            hi = vec3::max(hi, p);
-        }
-        (lo, hi)
+        vec3::bounds(&self.positions)
     }
 
     /// Area-weighted vertex normals (unit length; zero for unreferenced vertices).

@@ -67,3 +67,11 @@ pub fn min(a: Vec3, b: Vec3) -> Vec3 {
 pub fn max(a: Vec3, b: Vec3) -> Vec3 {
     [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])]
 }
+
+/// Axis-aligned bounds (min, max) of `points`; (+inf, −inf) for none.
+pub fn bounds(points: &[Vec3]) -> (Vec3, Vec3) {
+    points.iter().fold(
+        ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+        |(lo, hi), &p| (min(lo, p), max(hi, p)),
+    )
+}

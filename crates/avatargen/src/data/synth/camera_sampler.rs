@@ -50,10 +50,7 @@ pub fn sample_view(rng: &mut ChaCha8Rng) -> ViewSpec {
 /// moved back or forth until the larger extent fills `fill` of the frame, then shifted by
 /// `offset` within the free margin. Every point ends up inside the frame.
 pub fn frame_camera(points: &[Vec3], view: &ViewSpec) -> Result<Camera> {
-    let (lo, hi) = points.iter().fold(
-        ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-        |(lo, hi), &p| (vec3::min(lo, p), vec3::max(hi, p)),
-    );
+    let (lo, hi) = vec3::bounds(points);
     let mut target = vec3::scale(vec3::add(lo, hi), 0.5);
     let half_tan = (0.5 * view.fov_degrees.to_radians()).tan();
     let size = vec3::norm(vec3::sub(hi, lo));
