@@ -47,7 +47,10 @@ pub use winding::DEFAULT_BETA;
 /// Largest number of triangles in a leaf. Leaf triangles are screened by their own boxes
 /// before the exact closest-point test, which makes bigger leaves cheap: 8 measured ~5%
 /// faster per query than 4 on the body-like mesh and saves a level of the build.
-pub const LEAF_TRIANGLES: usize = 8;
+pub const LEAF_TRIANGLES: usize = 16;
+
+/// Width of the leaf screen: four f32 lanes fill one SSE register.
+const LANES: usize = 4;
 
 /// Queries handed to one rayon task (see the k-d tree's chunk for the trade-off).
 const QUERY_CHUNK: usize = 1024;
@@ -129,11 +132,18 @@ pub struct Bvh {
     /// (centroid, mesh triangle) in leaf order; the build's work array, kept for rebuilds.
     items: Vec<(Vec3, u32)>,
     corners: Vec<[Vec3; 3]>,
+    /// Triangle boxes in leaf order, one array per axis (`box_lo[axis][position]`), so
+    /// a leaf's boxes are screened a few lanes at a time; followed by `LANES - 1`
+    /// padding entries, so a leaf at the end can be read in whole lanes.
+    box_lo: [Vec<f32>; 3],
+    box_hi: [Vec<f32>; 3],
     /// Leaf position of each mesh triangle (inverse of `items[i].1`).
     positions_of_ids: Vec<u32>,
     winding: OnceLock<winding::WindingData>,
     topology: Arc<MeshTopology>,
     sign: sign::SignData,
+    /// Bound on the rounding error of a closest-point distance, metres (see `inflate`).
+    slack: f32,
 }
 
 impl Bvh {
@@ -157,10 +167,13 @@ impl Bvh {
             tree: BoxTree::empty(),
             items: Vec::new(),
             corners: Vec::new(),
+            box_lo: Default::default(),
+            box_hi: Default::default(),
             positions_of_ids: Vec::new(),
             winding: OnceLock::new(),
             sign: sign::SignData::new(0, 0),
             topology,
+            slack: 0.0,
         };
         bvh.rebuild(mesh)?;
         Ok(bvh)
@@ -194,18 +207,44 @@ impl Bvh {
                     t as u32,
                 )
             }));
-        self.corners.resize(self.items.len(), [[0.0; 3]; 3]);
+        let n = self.items.len();
+        self.corners.resize(n, [[0.0; 3]; 3]);
+        // The box columns are padded for the leaf screen's lanes (see `box_lo`).
+        for column in self.box_lo.iter_mut().chain(&mut self.box_hi) {
+            column.resize(n + LANES - 1, 0.0);
+        }
+        let [lo_x, lo_y, lo_z] = &mut self.box_lo;
+        let [hi_x, hi_y, hi_z] = &mut self.box_hi;
+        let outputs = LeafData {
+            corners: &mut self.corners,
+            lo: [&mut lo_x[..n], &mut lo_y[..n], &mut lo_z[..n]],
+            hi: [&mut hi_x[..n], &mut hi_y[..n], &mut hi_z[..n]],
+        };
         self.tree
-            .rebuild(&mut self.items, &mut self.corners, LEAF_TRIANGLES, &|t| {
+            .rebuild(&mut self.items, outputs, LEAF_TRIANGLES, &|t, out, j| {
                 let [a, b, c] = corners_of(t);
                 let lo = smaller3(smaller3(a, b), c);
                 let hi = larger3(larger3(a, b), c);
-                (lo, hi, [a, b, c])
+                out.corners[j] = [a, b, c];
+                for axis in 0..3 {
+                    out.lo[axis][j] = lo[axis];
+                    out.hi[axis][j] = hi[axis];
+                }
+                (lo, hi)
             });
         self.positions_of_ids.resize(self.items.len(), 0);
         for (position, &(_, t)) in self.items.iter().enumerate() {
             self.positions_of_ids[t as usize] = position as u32;
         }
+        // Closest points are a few operations on coordinates, each off by at most an ulp
+        // of the largest coordinate; 64 ulps is far more than they can add up to.
+        let magnitude = self
+            .tree
+            .root_lo
+            .iter()
+            .chain(&self.tree.root_hi)
+            .fold(0.0f32, |m, c| m.max(c.abs()));
+        self.slack = 64.0 * f32::EPSILON * magnitude;
         self.winding = OnceLock::new();
         self.sign = sign::SignData::new(mesh.positions.len(), self.items.len());
         Ok(())
@@ -228,7 +267,9 @@ impl Bvh {
     }
 
     /// Closest point of the mesh to `query`; `None` only for a non-finite query. Of
-    /// several equally close triangles one is returned, the same one on every call.
+    /// several equally close triangles the one with the smallest mesh index is returned
+    /// (as a brute force over the triangles in order finds it), on every call and in
+    /// batched queries alike.
     pub fn closest_point(&self, query: Vec3) -> Option<ClosestPoint> {
         self.closest_point_within(query, f32::INFINITY)
     }
@@ -236,10 +277,23 @@ impl Bvh {
     /// Closest point no farther than `max_distance` (inclusive), `None` when there is none
     /// (or the query is not finite). A small bound makes far queries cheap.
     pub fn closest_point_within(&self, query: Vec3, max_distance: f32) -> Option<ClosestPoint> {
+        self.closest_point_from(query, max_distance, &mut None)
+    }
+
+    /// [`Bvh::closest_point_within`] starting from the triangle at leaf position `*warm`
+    /// (when set), the previous answer of a coherent batch, which is then updated. The
+    /// start only bounds the search, so the answer is the same without it.
+    fn closest_point_from(
+        &self,
+        query: Vec3,
+        max_distance: f32,
+        warm: &mut Option<usize>,
+    ) -> Option<ClosestPoint> {
         if !query.iter().all(|c| c.is_finite()) {
             return None;
         }
-        let (position, found) = self.closest_in_tree(query, max_distance * max_distance)?;
+        let (position, found) = self.closest_in_tree(query, max_distance * max_distance, *warm)?;
+        *warm = Some(position);
         Some(ClosestPoint {
             triangle: self.id(position),
             feature: found.feature,
@@ -258,26 +312,62 @@ impl Bvh {
     ) -> Result<Vec<Option<ClosestPoint>>, GeometryError> {
         let bound = validate_bound(max_distance, "closest-point")?;
         let mut out = vec![None; queries.len()];
-        queries
-            .par_chunks(QUERY_CHUNK)
-            .zip(out.par_chunks_mut(QUERY_CHUNK))
-            .for_each(|(q, o)| {
-                for (q, o) in q.iter().zip(o) {
-                    *o = self.closest_point_within(*q, bound);
-                }
-            });
+        self.map_coherent(queries, &mut out, |q, warm| {
+            self.closest_point_from(q, bound, warm)
+        });
         Ok(out)
     }
 
+    /// `out[i] = query(queries[i], warm)` for every query, in parallel chunks of queries
+    /// taken in Morton order, `warm` carrying the leaf position of the previous answer's
+    /// triangle within a chunk. Nearby queries have nearby answers, so the search of
+    /// each starts with a tight bound; results do not depend on the order.
+    fn map_coherent<T: Send + Sync + Copy>(
+        &self,
+        queries: &[Vec3],
+        out: &mut [T],
+        query: impl Fn(Vec3, &mut Option<usize>) -> T + Sync,
+    ) {
+        debug_assert_eq!(queries.len(), out.len());
+        let order = boxtree::morton_order(queries, self.tree.root_lo, self.tree.root_hi);
+        let sorted: Vec<T> = order
+            .par_chunks(QUERY_CHUNK)
+            .flat_map_iter(|chunk| {
+                let mut warm = None;
+                let query = &query;
+                chunk
+                    .iter()
+                    .map(move |&i| query(queries[i as usize], &mut warm))
+            })
+            .collect();
+        for (&i, value) in order.iter().zip(sorted) {
+            out[i as usize] = value;
+        }
+    }
+
     /// Nearest-first search; returns the leaf position of the best triangle with its
-    /// closest point.
-    fn closest_in_tree(&self, q: Vec3, bound_squared: f32) -> Option<(usize, TriangleClosest)> {
+    /// closest point. `warm` (a leaf position) seeds the best so far.
+    fn closest_in_tree(
+        &self,
+        q: Vec3,
+        bound_squared: f32,
+        warm: Option<usize>,
+    ) -> Option<(usize, TriangleClosest)> {
         let mut visitor = ClosestTriangle {
             q,
             corners: &self.corners,
-            bound_squared,
+            items: &self.items,
+            box_lo: &self.box_lo,
+            box_hi: &self.box_hi,
+            max_squared: bound_squared,
             best: None,
+            best_id: u32::MAX,
+            screen: inflate(bound_squared, self.slack),
+            slack: self.slack,
         };
+        if let Some(position) = warm {
+            visitor.offer(position, closest_on_triangle(q, self.corners[position]));
+        }
         self.tree.nearest_first(q, &mut visitor);
         visitor.best
     }
@@ -336,7 +426,12 @@ impl Bvh {
             let node = &tree.nodes[link.first as usize];
             let enter = [0, 1].map(|c| {
                 ray_enters_box(
-                    node.lo[c], node.hi[c], ray.origin, inverse, ray.t_min, t_max,
+                    node.lo(c),
+                    node.hi(c),
+                    ray.origin,
+                    inverse,
+                    ray.t_min,
+                    t_max,
                 )
             });
             // Push the farther child first so the nearer one is searched first and shrinks
@@ -400,7 +495,7 @@ impl Bvh {
             }
             let node = &tree.nodes[link.first as usize];
             for c in 0..2 {
-                if overlaps(node.lo[c], node.hi[c]) {
+                if overlaps(node.lo(c), node.hi(c)) {
                     stack[depth] = node.child[c];
                     depth += 1;
                 }
@@ -409,41 +504,125 @@ impl Bvh {
     }
 }
 
+/// What the build stores per leaf position: corners and the box columns.
+struct LeafData<'a> {
+    corners: &'a mut [[Vec3; 3]],
+    lo: [&'a mut [f32]; 3],
+    hi: [&'a mut [f32]; 3],
+}
+
+impl boxtree::LeafOutputs for LeafData<'_> {
+    fn len(&self) -> usize {
+        self.corners.len()
+    }
+
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let (corners_left, corners_right) = self.corners.split_at_mut(mid);
+        let [lo_x, lo_y, lo_z] = self.lo.map(|c| c.split_at_mut(mid));
+        let [hi_x, hi_y, hi_z] = self.hi.map(|c| c.split_at_mut(mid));
+        (
+            LeafData {
+                corners: corners_left,
+                lo: [lo_x.0, lo_y.0, lo_z.0],
+                hi: [hi_x.0, hi_y.0, hi_z.0],
+            },
+            LeafData {
+                corners: corners_right,
+                lo: [lo_x.1, lo_y.1, lo_z.1],
+                hi: [hi_x.1, hi_y.1, hi_z.1],
+            },
+        )
+    }
+}
+
 /// Nearest-first visitor keeping the closest triangle so far.
 struct ClosestTriangle<'a> {
     q: Vec3,
     corners: &'a [[Vec3; 3]],
-    bound_squared: f32,
+    items: &'a [(Vec3, u32)],
+    box_lo: &'a [Vec<f32>; 3],
+    box_hi: &'a [Vec<f32>; 3],
+    /// Squared maximum distance (inclusive).
+    max_squared: f32,
     best: Option<(usize, TriangleClosest)>,
+    /// Mesh index of the best triangle (ties go to the smaller).
+    best_id: u32,
+    /// Pruning bound: the best squared distance so far (or the maximum) widened by
+    /// `slack`, see [`inflate`].
+    screen: f32,
+    slack: f32,
+}
+
+impl ClosestTriangle<'_> {
+    /// Takes the triangle at `position` when it is within the maximum distance and
+    /// closer than the best so far, or as close with a smaller mesh index: the result is
+    /// the minimum of (distance, index), whatever order the triangles come in.
+    #[inline]
+    fn offer(&mut self, position: usize, c: TriangleClosest) {
+        if c.distance_squared > self.max_squared {
+            return;
+        }
+        let better = match self.best {
+            None => true,
+            Some((_, b)) => {
+                c.distance_squared < b.distance_squared
+                    || (c.distance_squared == b.distance_squared
+                        && self.items[position].1 < self.best_id)
+            }
+        };
+        if better {
+            self.best = Some((position, c));
+            self.best_id = self.items[position].1;
+            self.screen = inflate(c.distance_squared, self.slack);
+        }
+    }
+}
+
+/// `(sqrt(d2) + slack)^2`: a squared distance widened by the rounding error that box
+/// distances and closest-point distances can differ by. Boxes and triangles are pruned
+/// against the widened value, so no triangle as close as the best so far is ever lost
+/// to rounding, and the (distance, index) minimum does not depend on search order or on
+/// how tight the starting bound was.
+#[inline]
+fn inflate(d2: f32, slack: f32) -> f32 {
+    let d = d2.sqrt() + slack;
+    d * d
 }
 
 impl NearestVisitor for ClosestTriangle<'_> {
     #[inline]
     fn bound(&self) -> f32 {
-        self.best
-            .map_or(self.bound_squared, |(_, c)| c.distance_squared)
+        self.screen
     }
 
     #[inline]
     fn visit_leaf(&mut self, items: std::ops::Range<usize>) {
-        for position in items {
-            let [a, b, c] = self.corners[position];
-            // The triangle's own box is a cheap lower bound that spares most exact tests
-            // (about 60% on the body-like mesh in the 15 cm band).
-            let lo = smaller3(smaller3(a, b), c);
-            let hi = larger3(larger3(a, b), c);
-            if boxtree::box_distance_squared(lo, hi, self.q) > self.bound() {
-                continue;
+        // The triangles' own boxes are a cheap lower bound that spares most exact tests
+        // (about 75% on the body-like mesh in the 15 cm band); all of a leaf's box
+        // distances are computed at once, in lanes.
+        let mut box_d2 = [0.0f32; LEAF_TRIANGLES + LANES - 1];
+        let (start, count) = (items.start, items.len());
+        let q = self.q;
+        let mut lane = 0;
+        while lane < count {
+            let at = start + lane;
+            for ((lo, hi), &q) in self.box_lo.iter().zip(self.box_hi).zip(&q) {
+                let lo: [f32; LANES] = lo[at..at + LANES].try_into().expect("lanes are padded");
+                let hi: [f32; LANES] = hi[at..at + LANES].try_into().expect("lanes are padded");
+                for l in 0..LANES {
+                    let below = lo[l] - q;
+                    let above = q - hi[l];
+                    let d = if below > above { below } else { above };
+                    let d = if d > 0.0 { d } else { 0.0 };
+                    box_d2[lane + l] += d * d;
+                }
             }
-            let c = closest_on_triangle(self.q, [a, b, c]);
-            // Strictly closer replaces; the first triangle within the bound is taken even
-            // at exactly the bound, so "within max distance" is inclusive.
-            if c.distance_squared <= self.bound()
-                && self
-                    .best
-                    .is_none_or(|(_, b)| c.distance_squared < b.distance_squared)
-            {
-                self.best = Some((position, c));
+            lane += LANES;
+        }
+        for (position, &d2) in items.zip(&box_d2) {
+            if d2 <= self.screen {
+                let closest = closest_on_triangle(q, self.corners[position]);
+                self.offer(position, closest);
             }
         }
     }

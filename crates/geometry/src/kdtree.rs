@@ -27,7 +27,7 @@
 
 use rayon::prelude::*;
 
-use crate::bvh::boxtree::{BoxTree, NearestVisitor};
+use crate::bvh::boxtree::{morton_order, BoxTree, NearestVisitor};
 use crate::error::GeometryError;
 use crate::vec3::{self, Vec3};
 
@@ -56,8 +56,23 @@ const QUERY_CHUNK: usize = 2048;
 #[derive(Debug, Clone)]
 pub struct KdTree {
     tree: BoxTree,
+    /// The build's work array, kept for rebuilds.
     items: Vec<(Vec3, u32)>,
+    /// The points in leaf order, one array per axis, so that a leaf's distances are
+    /// computed a few lanes at a time; followed by `LANES - 1` padding entries, so a leaf
+    /// at the end can be read in whole lanes.
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    /// Input index of each leaf-order point.
+    ids: Vec<u32>,
+    /// The points in input order, for the bound a batched query takes from its
+    /// predecessor's neighbours.
+    points: Vec<Vec3>,
 }
+
+/// Width of the leaf scan: four f32 lanes fill one SSE register.
+const LANES: usize = 4;
 
 impl KdTree {
     /// Builds the tree. Errors when the set is empty, holds a non-finite coordinate or has
@@ -66,6 +81,11 @@ impl KdTree {
         let mut tree = KdTree {
             tree: BoxTree::empty(),
             items: Vec::new(),
+            xs: Vec::new(),
+            ys: Vec::new(),
+            zs: Vec::new(),
+            ids: Vec::new(),
+            points: Vec::new(),
         };
         tree.rebuild(points)?;
         Ok(tree)
@@ -81,11 +101,28 @@ impl KdTree {
             .extend(points.iter().enumerate().map(|(i, &p)| (p, i as u32)));
         // Points need no per-leaf output: a slice of `()` costs no memory.
         let mut no_outputs = vec![(); points.len()];
-        self.tree
-            .rebuild(&mut self.items, &mut no_outputs, LEAF_SIZE, &|i| {
+        self.tree.rebuild(
+            &mut self.items,
+            &mut no_outputs[..],
+            LEAF_SIZE,
+            &|i, _, _| {
                 let p = points[i as usize];
-                (p, p, ())
-            });
+                (p, p)
+            },
+        );
+        self.points.clear();
+        self.points.extend_from_slice(points);
+        let padded = self.items.len() + LANES - 1;
+        for (axis, column) in [&mut self.xs, &mut self.ys, &mut self.zs]
+            .into_iter()
+            .enumerate()
+        {
+            column.clear();
+            column.extend(self.items.iter().map(|(p, _)| p[axis]));
+            column.resize(padded, 0.0);
+        }
+        self.ids.clear();
+        self.ids.extend(self.items.iter().map(|&(_, i)| i));
         Ok(())
     }
 
@@ -199,20 +236,51 @@ impl KdTree {
         if k == 0 {
             return Ok(());
         }
-        queries
+        // Queries in Morton order, each bounded by its predecessor's neighbours: the k
+        // points found for the previous query are k distinct points, so the farthest of
+        // them from this query bounds its k-th distance, and points at exactly that
+        // bound are still taken, so ties resolve as in a single query.
+        let order = morton_order(queries, self.tree.root_lo, self.tree.root_hi);
+        let mut sorted_index = vec![FAR_INDEX; expected];
+        let mut sorted_distance = vec![FAR_DISTANCE; expected];
+        order
             .par_chunks(QUERY_CHUNK)
-            .zip(out_index.par_chunks_mut(QUERY_CHUNK * k))
-            .zip(out_distance_squared.par_chunks_mut(QUERY_CHUNK * k))
+            .zip(sorted_index.par_chunks_mut(QUERY_CHUNK * k))
+            .zip(sorted_distance.par_chunks_mut(QUERY_CHUNK * k))
             .for_each(|((chunk, index), distance)| {
-                for ((&q, i), d) in chunk
-                    .iter()
-                    .zip(index.chunks_exact_mut(k))
-                    .zip(distance.chunks_exact_mut(k))
-                {
-                    self.knn_unchecked(q, bound, i, d);
+                for (row, &q) in chunk.iter().enumerate() {
+                    let q = queries[q as usize];
+                    let (done, rest) = index.split_at_mut(row * k);
+                    let previous = done.get(done.len().wrapping_sub(k)..).unwrap_or(&[]);
+                    let bound = bound.min(self.bound_from(q, previous, k));
+                    self.knn_unchecked(
+                        q,
+                        bound,
+                        &mut rest[..k],
+                        &mut distance[row * k..(row + 1) * k],
+                    );
                 }
             });
+        for (row, &q) in order.iter().enumerate() {
+            let q = q as usize;
+            out_index[q * k..(q + 1) * k].copy_from_slice(&sorted_index[row * k..(row + 1) * k]);
+            out_distance_squared[q * k..(q + 1) * k]
+                .copy_from_slice(&sorted_distance[row * k..(row + 1) * k]);
+        }
         Ok(())
+    }
+
+    /// Squared distance from `q` to the farthest of `previous` (another query's `k`
+    /// neighbours), or `+inf` when there are fewer than `k` of them.
+    #[inline]
+    fn bound_from(&self, q: Vec3, previous: &[u32], k: usize) -> f32 {
+        if previous.len() != k || previous.contains(&FAR_INDEX) {
+            return f32::INFINITY;
+        }
+        previous
+            .iter()
+            .map(|&i| vec3::distance_squared(q, self.points[i as usize]))
+            .fold(0.0, f32::max)
     }
 
     /// Offers every point of the leaves the search reaches to `collector`.
@@ -220,7 +288,7 @@ impl KdTree {
     fn search<C: Collector>(&self, q: Vec3, collector: &mut C) {
         let mut visitor = LeafScan {
             q,
-            items: &self.items,
+            tree: self,
             collector,
         };
         self.tree.nearest_first(q, &mut visitor);
@@ -230,7 +298,7 @@ impl KdTree {
 /// Adapts a [`Collector`] to the box tree's leaf visits.
 struct LeafScan<'a, C> {
     q: Vec3,
-    items: &'a [(Vec3, u32)],
+    tree: &'a KdTree,
     collector: &'a mut C,
 }
 
@@ -242,9 +310,34 @@ impl<C: Collector> NearestVisitor for LeafScan<'_, C> {
 
     #[inline]
     fn visit_leaf(&mut self, items: std::ops::Range<usize>) {
-        for &(p, i) in &self.items[items] {
-            self.collector.offer(vec3::distance_squared(self.q, p), i);
+        // Distances of the whole leaf first, in lanes (the compiler vectorises this), then
+        // one decision per leaf rather than a branch per point.
+        let mut distances = [f32::INFINITY; LEAF_SIZE + LANES - 1];
+        let (start, count) = (items.start, items.len());
+        let q = self.q;
+        let tree = self.tree;
+        let mut lane = 0;
+        while lane < count {
+            let at = start + lane;
+            let xs: [f32; LANES] = tree.xs[at..at + LANES]
+                .try_into()
+                .expect("lanes are padded");
+            let ys: [f32; LANES] = tree.ys[at..at + LANES]
+                .try_into()
+                .expect("lanes are padded");
+            let zs: [f32; LANES] = tree.zs[at..at + LANES]
+                .try_into()
+                .expect("lanes are padded");
+            for l in 0..LANES {
+                // The same operations in the same order as `vec3::distance_squared`, so
+                // results match a brute force bit for bit.
+                let (dx, dy, dz) = (q[0] - xs[l], q[1] - ys[l], q[2] - zs[l]);
+                distances[lane + l] = dx * dx + dy * dy + dz * dz;
+            }
+            lane += LANES;
         }
+        self.collector
+            .offer_leaf(&distances[..count], &tree.ids[items]);
     }
 }
 
@@ -253,6 +346,16 @@ trait Collector {
     /// Squared distance beyond which no candidate can be taken.
     fn bound(&self) -> f32;
     fn offer(&mut self, distance_squared: f32, index: u32);
+
+    /// Offers a leaf's points (`distances[j]` belongs to `ids[j]`).
+    #[inline]
+    fn offer_leaf(&mut self, distances: &[f32], ids: &[u32]) {
+        for (&d2, &i) in distances.iter().zip(ids) {
+            if d2 <= self.bound() {
+                self.offer(d2, i);
+            }
+        }
+    }
 }
 
 /// The single nearest neighbour within a squared radius.
@@ -265,6 +368,22 @@ impl Collector for Nearest {
     #[inline]
     fn bound(&self) -> f32 {
         self.radius_squared.min(self.best.distance_squared)
+    }
+
+    /// Only the leaf's smallest distance can matter: one reduction, and a second look at
+    /// the leaf only when it holds a candidate.
+    #[inline]
+    fn offer_leaf(&mut self, distances: &[f32], ids: &[u32]) {
+        let smallest = distances
+            .iter()
+            .fold(f32::INFINITY, |m, &d| if d < m { d } else { m });
+        if smallest <= self.bound() {
+            for (&d2, &i) in distances.iter().zip(ids) {
+                if d2 == smallest {
+                    self.offer(d2, i);
+                }
+            }
+        }
     }
 
     #[inline]

@@ -468,3 +468,101 @@ fn bvh_rejects_bad_input_and_rebuilds_poses() {
     }
     assert!(bvh.rebuild(&nan).is_err());
 }
+
+/// Queries in the order a renderer asks them: samples marching along rays through a
+/// point cloud, plus exact grid points (duplicates and equidistant neighbours).
+fn ray_ordered_queries(count: usize, seed: u64) -> Vec<Vec3> {
+    let mut rng = Rng::new(seed);
+    let mut queries = Vec::with_capacity(count);
+    while queries.len() < count {
+        let origin = vec3::add([0.0, 0.0, 3.0], rng.in_ball(0.5));
+        let target = rng.in_ball(1.0);
+        for step in 0..24 {
+            let t = step as f32 / 16.0;
+            queries.push(vec3::add(origin, vec3::scale(vec3::sub(target, origin), t)));
+        }
+        // A run of grid points: many queries tie between several points.
+        let corner = [0, 1, 2].map(|_| (rng.range(-1.0, 1.0) * 10.0).round() / 10.0);
+        for step in 0..8 {
+            queries.push([corner[0] + step as f32 * 0.05, corner[1], corner[2]]);
+        }
+    }
+    queries.truncate(count);
+    queries
+}
+
+#[test]
+fn batched_knn_with_warm_starts_equals_single_queries_and_brute_force() {
+    for (points, seed) in [
+        (random_points(2000, 1.0, 30), 31),
+        (clustered_points(2000, 32), 33),
+    ] {
+        let tree = KdTree::build(&points).unwrap();
+        let queries = ray_ordered_queries(600, seed);
+        for k in [1, 2, 4, 8] {
+            for radius in [None, Some(0.15), Some(0.0)] {
+                let (index, distance) = tree.knn_batch(&queries, k, radius).unwrap();
+                let (want_index, want_distance) = brute_force_knn(&points, &queries, k, radius);
+                assert_eq!(index, want_index, "k {k} radius {radius:?}");
+                assert_eq!(distance, want_distance, "k {k} radius {radius:?}");
+                for (row, &q) in queries.iter().enumerate().step_by(7) {
+                    let mut one_index = vec![0; k];
+                    let mut one_distance = vec![0.0; k];
+                    tree.knn(q, radius, &mut one_index, &mut one_distance)
+                        .unwrap();
+                    assert_eq!(one_index, index[row * k..(row + 1) * k]);
+                }
+            }
+        }
+        if let Some(&q) = queries.first() {
+            assert_eq!(
+                tree.nearest(q).0,
+                tree.knn_batch(&[q], 1, None).unwrap().0[0]
+            );
+        }
+    }
+}
+
+#[test]
+fn batched_closest_points_equal_single_queries_and_the_first_closest_triangle() {
+    for (mesh, band, seed) in [
+        (testing::body_like_mesh(), 0.15, 34),
+        (testing::icosphere(2), 0.5, 35),
+        (two_overlapping_boxes(), 0.5, 36),
+    ] {
+        let bvh = Bvh::build(&mesh).unwrap();
+        let mut queries = testing::points_near_surface(&mesh, 300, band, seed);
+        // Grid points near the boxes' edges and corners are equally close to several
+        // triangles: the tie rule must hold in batches too.
+        queries.extend(ray_ordered_queries(200, seed + 100));
+        for max_distance in [None, Some(0.05)] {
+            let batched = bvh.closest_points(&queries, max_distance).unwrap();
+            for (q, got) in queries.iter().zip(&batched) {
+                let single = bvh.closest_point_within(*q, max_distance.unwrap_or(f32::INFINITY));
+                assert_eq!(*got, single, "query {q:?}");
+                let (triangle, want) = testing::brute_force_closest(&mesh, *q);
+                match got {
+                    Some(got) => {
+                        assert_eq!(got.distance_squared, want.distance_squared, "{q:?}");
+                        assert_eq!(got.triangle, triangle, "query {q:?}");
+                    }
+                    None => assert!(want.distance_squared.sqrt() > max_distance.unwrap()),
+                }
+            }
+        }
+        for method in METHODS {
+            let options = SignedDistanceOptions {
+                method,
+                ..Default::default()
+            };
+            let batched = bvh.signed_distances(&queries, &options).unwrap();
+            let with_points = bvh.signed_closest_points(&queries, &options).unwrap();
+            for ((q, d), both) in queries.iter().zip(&batched).zip(&with_points) {
+                let single = bvh.signed_distance(*q, method);
+                assert_eq!(d.to_bits(), single.to_bits(), "{method:?} at {q:?}");
+                assert_eq!(both.signed_distance.to_bits(), single.to_bits());
+                assert_eq!(both.closest, bvh.closest_point(*q));
+            }
+        }
+    }
+}

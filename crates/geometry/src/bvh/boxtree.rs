@@ -7,6 +7,8 @@
 //! leaves need no node of their own: a child link is either a node index or a run of
 //! items.
 
+use rayon::prelude::*;
+
 use crate::vec3::{self, Vec3};
 
 /// Depth of the search stacks. A median split halves every range, so a tree over fewer
@@ -35,12 +37,59 @@ impl Link {
 }
 
 /// Inner node: two children and their boxes.
+///
+/// The boxes are stored across the children, `xy_lo = [x_lo[0], x_lo[1], y_lo[0],
+/// y_lo[1]]` and so on, so that both children's distances come out of a few 4-lane
+/// operations (see [`Node::distances_squared`]) instead of two scalar box distances.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C, align(64))]
 pub(crate) struct Node {
-    pub lo: [Vec3; 2],
-    pub hi: [Vec3; 2],
+    xy_lo: [f32; 4],
+    xy_hi: [f32; 4],
+    /// `[z_lo[0], z_lo[1], z_hi[0], z_hi[1]]`.
+    z: [f32; 4],
     pub child: [Link; 2],
+}
+
+impl Node {
+    fn new(lo: [Vec3; 2], hi: [Vec3; 2], child: [Link; 2]) -> Node {
+        Node {
+            xy_lo: [lo[0][0], lo[1][0], lo[0][1], lo[1][1]],
+            xy_hi: [hi[0][0], hi[1][0], hi[0][1], hi[1][1]],
+            z: [lo[0][2], lo[1][2], hi[0][2], hi[1][2]],
+            child,
+        }
+    }
+
+    /// Lower corner of child `c`'s box.
+    #[inline]
+    pub fn lo(&self, c: usize) -> Vec3 {
+        [self.xy_lo[c], self.xy_lo[2 + c], self.z[c]]
+    }
+
+    /// Upper corner of child `c`'s box.
+    #[inline]
+    pub fn hi(&self, c: usize) -> Vec3 {
+        [self.xy_hi[c], self.xy_hi[2 + c], self.z[2 + c]]
+    }
+
+    /// [`box_distance_squared`] of `q` to both children's boxes, with the same operations
+    /// in the same order per child (so the same values bit for bit).
+    #[inline]
+    pub fn distances_squared(&self, q: Vec3) -> [f32; 2] {
+        let qxy = [q[0], q[0], q[1], q[1]];
+        let mut sq = [0.0f32; 4];
+        for l in 0..4 {
+            let d = larger(larger(self.xy_lo[l] - qxy[l], qxy[l] - self.xy_hi[l]), 0.0);
+            sq[l] = d * d;
+        }
+        let mut out = [0.0f32; 2];
+        for c in 0..2 {
+            let d = larger(larger(self.z[c] - q[2], q[2] - self.z[2 + c]), 0.0);
+            out[c] = sq[c] + sq[2 + c] + d * d;
+        }
+        out
+    }
 }
 
 /// Squared distance from `q` to box `[lo, hi]` (zero inside). Inputs are finite, so the
@@ -122,28 +171,45 @@ impl BoxTree {
     }
 
     /// Builds over `items` = (key point, payload), reordering them into leaf order.
-    /// `item_box(payload)` gives an item's box (the point itself for points, the corners'
-    /// box for triangles) and a value stored at the item's leaf position in `outputs`
-    /// (the BVH's triangle corners, gathered while they are at hand; `()` for points).
-    /// Keys must be finite; `outputs` has one slot per item. No allocation when the item
-    /// count is unchanged.
+    /// `item_box(payload, outputs, j)` gives an item's box (the point itself for points,
+    /// the corners' box for triangles) and may store what the caller keeps per leaf
+    /// position at slot `j` of `outputs` (the BVH's triangle corners and boxes, gathered
+    /// while they are at hand). Keys must be finite; `outputs` has one slot per item. No
+    /// allocation when the item count is unchanged.
     ///
     /// The node count of every subtree is known from its item count alone (median splits
     /// into floor and ceiling halves), so both halves of a large range are built at once
     /// into their own slices of the node array, with the same layout as a serial build.
-    pub fn rebuild<T: Send>(
+    ///
+    /// The split axis is the longest axis of the range's key cell: the keys' box at the
+    /// root, cut at the median key at every split. It is not recomputed from the keys at
+    /// every level, which saved a quarter of the build, for ~3% more leaves visited by a
+    /// query on the body-like mesh.
+    pub fn rebuild<O: LeafOutputs>(
         &mut self,
         items: &mut [(Vec3, u32)],
-        outputs: &mut [T],
+        outputs: O,
         leaf_size: usize,
-        item_box: &(impl Fn(u32) -> (Vec3, Vec3, T) + Sync),
+        item_box: &(impl Fn(u32, &mut O, usize) -> (Vec3, Vec3) + Sync),
     ) {
         assert_eq!(items.len(), outputs.len(), "one output slot per item");
         let leaf_size = leaf_size.max(1);
         self.nodes
             .resize(inner_node_count(items.len(), leaf_size), Node::default());
-        let (root, root_lo, root_hi) =
-            build_range(items, outputs, 0, leaf_size, item_box, &mut self.nodes, 0);
+        let (key_lo, key_hi) = key_bounds(items);
+        let (root, root_lo, root_hi) = build_range(
+            Range {
+                items,
+                outputs,
+                offset: 0,
+                key_lo,
+                key_hi,
+            },
+            leaf_size,
+            item_box,
+            &mut self.nodes,
+            0,
+        );
         self.root = root;
         self.root_lo = root_lo;
         self.root_hi = root_hi;
@@ -171,8 +237,7 @@ impl BoxTree {
                 continue;
             }
             let node = &self.nodes[link.first as usize];
-            let d0 = box_distance_squared(node.lo[0], node.hi[0], q);
-            let d1 = box_distance_squared(node.lo[1], node.hi[1], q);
+            let [d0, d1] = node.distances_squared(q);
             // Push the farther child first so the nearer is searched first and tightens
             // the bound before the farther one is popped and re-checked.
             let near = usize::from(d1 < d0);
@@ -190,27 +255,56 @@ impl BoxTree {
     }
 }
 
-/// Builds the subtree over `items` (which start at leaf position `offset`) into `nodes`,
-/// which has exactly its inner node count and starts at index `base` of the whole array;
-/// returns its link and box.
-#[allow(clippy::too_many_arguments)]
-fn build_range<T: Send>(
-    items: &mut [(Vec3, u32)],
-    outputs: &mut [T],
+/// What a build stores per leaf position, split like the items for parallel halves.
+pub(crate) trait LeafOutputs: Send + Sized {
+    fn len(&self) -> usize;
+    /// The first `mid` slots and the rest.
+    fn split_at(self, mid: usize) -> (Self, Self);
+}
+
+impl<T: Send> LeafOutputs for &mut [T] {
+    fn len(&self) -> usize {
+        <[T]>::len(self)
+    }
+
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        self.split_at_mut(mid)
+    }
+}
+
+/// One range of a build: its items and outputs (of one length), the leaf
+/// position of its first item and its key cell.
+struct Range<'a, O> {
+    items: &'a mut [(Vec3, u32)],
+    outputs: O,
     offset: usize,
+    key_lo: Vec3,
+    key_hi: Vec3,
+}
+
+/// Builds the subtree over `range` into `nodes`, which has exactly its inner node count
+/// and starts at index `base` of the whole array; returns its link and box.
+fn build_range<O: LeafOutputs>(
+    range: Range<'_, O>,
     leaf_size: usize,
-    item_box: &(impl Fn(u32) -> (Vec3, Vec3, T) + Sync),
+    item_box: &(impl Fn(u32, &mut O, usize) -> (Vec3, Vec3) + Sync),
     nodes: &mut [Node],
     base: usize,
 ) -> (Link, Vec3, Vec3) {
+    let Range {
+        items,
+        mut outputs,
+        offset,
+        key_lo,
+        key_hi,
+    } = range;
     if items.len() <= leaf_size {
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
-        for (&(_, payload), output) in items.iter().zip(outputs.iter_mut()) {
-            let (l, h, value) = item_box(payload);
+        for (j, &(_, payload)) in items.iter().enumerate() {
+            let (l, h) = item_box(payload, &mut outputs, j);
             lo = smaller3(lo, l);
             hi = larger3(hi, h);
-            *output = value;
         }
         let link = Link {
             first: offset as u32,
@@ -218,58 +312,39 @@ fn build_range<T: Send>(
         };
         return (link, lo, hi);
     }
-    let axis = longest_axis(items);
+    let axis = longest3(key_lo, key_hi);
     let mid = items.len() / 2;
-    // Keys are finite (the callers validate them), so two plain comparisons give the
-    // numeric order, cheaper than `total_cmp`'s bit juggling in this hottest loop.
-    items.select_nth_unstable_by(mid, |a, b| {
-        let (x, y) = (a.0[axis], b.0[axis]);
-        if x < y {
-            std::cmp::Ordering::Less
-        } else if x > y {
-            std::cmp::Ordering::Greater
-        } else {
-            std::cmp::Ordering::Equal
-        }
-    });
+    select_nth(items, mid, axis);
+    let (left_key_lo, left_hi) = key_bounds(&items[..mid]);
+    let (right_lo, right_key_hi) = key_bounds(&items[mid..]);
     let left_nodes = inner_node_count(mid, leaf_size);
     let (me, below) = nodes.split_at_mut(1);
     let (left_slice, right_slice) = below.split_at_mut(left_nodes);
     let (left_items, right_items) = items.split_at_mut(mid);
-    let (left_outputs, right_outputs) = outputs.split_at_mut(mid);
+    let (left_outputs, right_outputs) = outputs.split_at(mid);
     let (left_base, right_base) = (base + 1, base + 1 + left_nodes);
-    let mut build_left = move || {
-        build_range(
-            left_items,
-            left_outputs,
-            offset,
-            leaf_size,
-            item_box,
-            left_slice,
-            left_base,
-        )
+    let left = Range {
+        items: left_items,
+        outputs: left_outputs,
+        offset,
+        key_lo: left_key_lo,
+        key_hi: left_hi,
     };
-    let mut build_right = move || {
-        build_range(
-            right_items,
-            right_outputs,
-            offset + mid,
-            leaf_size,
-            item_box,
-            right_slice,
-            right_base,
-        )
+    let right = Range {
+        items: right_items,
+        outputs: right_outputs,
+        offset: offset + mid,
+        key_lo: right_lo,
+        key_hi: right_key_hi,
     };
+    let build_left = move || build_range(left, leaf_size, item_box, left_slice, left_base);
+    let build_right = move || build_range(right, leaf_size, item_box, right_slice, right_base);
     let ((left, left_lo, left_hi), (right, right_lo, right_hi)) = if mid >= PARALLEL_ITEMS {
         rayon::join(build_left, build_right)
     } else {
         (build_left(), build_right())
     };
-    me[0] = Node {
-        lo: [left_lo, right_lo],
-        hi: [left_hi, right_hi],
-        child: [left, right],
-    };
+    me[0] = Node::new([left_lo, right_lo], [left_hi, right_hi], [left, right]);
     let link = Link {
         first: base as u32,
         count: 0,
@@ -279,6 +354,49 @@ fn build_range<T: Send>(
         smaller3(left_lo, right_lo),
         larger3(left_hi, right_hi),
     )
+}
+
+/// Queries in a spatially coherent order: their indices sorted by the Morton code of
+/// their position quantised to 1024 steps per axis of the box `[lo, hi]` (positions
+/// outside it clamped, non-finite coordinates counted as `lo`), ties by index.
+///
+/// Batched searches walk the queries in this order so that each one can start from the
+/// previous query's answer, which is then near: a bound that tight prunes most of the
+/// tree before the first leaf. Sorting costs a few percent of the searches it speeds up.
+pub(crate) fn morton_order(queries: &[Vec3], lo: Vec3, hi: Vec3) -> Vec<u32> {
+    let scale = [0, 1, 2].map(|a| {
+        let extent = hi[a] - lo[a];
+        if extent > 0.0 {
+            1023.0 / extent
+        } else {
+            0.0
+        }
+    });
+    let mut keys: Vec<u64> = queries
+        .par_iter()
+        .enumerate()
+        .map(|(i, q)| {
+            let cell = [0, 1, 2].map(|a| {
+                // `as` saturates and maps NaN to 0, so no coordinate can overflow a cell.
+                let x = (q[a] - lo[a]) * scale[a];
+                spread_bits((x as u32).min(1023))
+            });
+            let code = (cell[0] << 2) | (cell[1] << 1) | cell[2];
+            (u64::from(code) << 32) | i as u64
+        })
+        .collect();
+    keys.par_sort_unstable();
+    keys.into_iter().map(|key| key as u32).collect()
+}
+
+/// The low 10 bits of `x` moved to bits 0, 3, 6, ..., 27.
+#[inline]
+fn spread_bits(x: u32) -> u32 {
+    let mut x = x & 0x3ff;
+    x = (x | (x << 16)) & 0x0300_00ff;
+    x = (x | (x << 8)) & 0x0300_f00f;
+    x = (x | (x << 4)) & 0x030c_30c3;
+    (x | (x << 2)) & 0x0924_9249
 }
 
 /// Inner nodes of a tree over `n` items: one fewer than its leaves.
@@ -306,25 +424,32 @@ fn leaf_counts(m: usize, leaf_size: usize) -> (usize, usize) {
     )
 }
 
-/// Axis (0, 1, 2) along which the key points of `items` spread most.
-fn longest_axis(items: &[(Vec3, u32)]) -> usize {
-    // Four independent running boxes: one box would chain every min/max on the previous
-    // one, and this pass over all items runs at every level of the build.
-    let mut lo = [[f32::INFINITY; 3]; 4];
-    let mut hi = [[f32::NEG_INFINITY; 3]; 4];
-    let mut quads = items.chunks_exact(4);
-    for quad in &mut quads {
-        for lane in 0..4 {
-            lo[lane] = smaller3(lo[lane], quad[lane].0);
-            hi[lane] = larger3(hi[lane], quad[lane].0);
-        }
+/// Numeric order of finite keys: two plain comparisons, cheaper than `total_cmp`'s bit
+/// juggling in the build's hottest loop.
+#[inline(always)]
+fn order(x: f32, y: f32) -> std::cmp::Ordering {
+    if x < y {
+        std::cmp::Ordering::Less
+    } else if x > y {
+        std::cmp::Ordering::Greater
+    } else {
+        std::cmp::Ordering::Equal
     }
-    for (p, _) in quads.remainder() {
-        lo[0] = smaller3(lo[0], *p);
-        hi[0] = larger3(hi[0], *p);
-    }
-    let lo = smaller3(smaller3(lo[0], lo[1]), smaller3(lo[2], lo[3]));
-    let hi = larger3(larger3(hi[0], hi[1]), larger3(hi[2], hi[3]));
+}
+
+/// Reorders `items` so that `items[mid]` has the median key along `axis`, smaller or
+/// equal keys before it and larger or equal after: `select_nth_unstable`, one instance
+/// per axis so that the comparison reads a fixed field.
+fn select_nth(items: &mut [(Vec3, u32)], mid: usize, axis: usize) {
+    match axis {
+        0 => items.select_nth_unstable_by(mid, |a, b| order(a.0[0], b.0[0])),
+        1 => items.select_nth_unstable_by(mid, |a, b| order(a.0[1], b.0[1])),
+        _ => items.select_nth_unstable_by(mid, |a, b| order(a.0[2], b.0[2])),
+    };
+}
+
+/// Axis (0, 1, 2) along which box `[lo, hi]` is longest.
+fn longest3(lo: Vec3, hi: Vec3) -> usize {
     let extent = vec3::sub(hi, lo);
     if extent[0] >= extent[1] && extent[0] >= extent[2] {
         0
@@ -333,6 +458,65 @@ fn longest_axis(items: &[(Vec3, u32)]) -> usize {
     } else {
         2
     }
+}
+
+/// Box of the key points of `items`.
+///
+/// This pass runs over every item at every level of the build; the compiler does not
+/// vectorise it by itself (7x the instructions), hence the SSE version on x86-64.
+fn key_bounds(items: &[(Vec3, u32)]) -> (Vec3, Vec3) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: SSE is part of the x86-64 baseline, so every x86-64 CPU has the one
+        // target feature `key_bounds_sse` enables; it touches memory only through
+        // `items`, safely.
+        unsafe { key_bounds_sse(items) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        items.iter().fold(
+            ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+            |(lo, hi), (p, _)| (smaller3(lo, *p), larger3(hi, *p)),
+        )
+    }
+}
+
+/// [`key_bounds`] with each bound in one SSE register (z repeated in the fourth lane):
+/// one vector min and max per item, with two accumulators per bound so consecutive items
+/// do not wait on each other.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "sse")]
+fn key_bounds_sse(items: &[(Vec3, u32)]) -> (Vec3, Vec3) {
+    use std::arch::x86_64::{
+        __m128, _mm_cvtss_f32, _mm_max_ps, _mm_min_ps, _mm_set1_ps, _mm_setr_ps, _mm_shuffle_ps,
+    };
+    let mut lo = [_mm_set1_ps(f32::INFINITY); 2];
+    let mut hi = [_mm_set1_ps(f32::NEG_INFINITY); 2];
+    let mut pairs = items.chunks_exact(2);
+    for pair in &mut pairs {
+        for lane in 0..2 {
+            let p = pair[lane].0;
+            let v = _mm_setr_ps(p[0], p[1], p[2], p[2]);
+            lo[lane] = _mm_min_ps(lo[lane], v);
+            hi[lane] = _mm_max_ps(hi[lane], v);
+        }
+    }
+    for (p, _) in pairs.remainder() {
+        let v = _mm_setr_ps(p[0], p[1], p[2], p[2]);
+        lo[0] = _mm_min_ps(lo[0], v);
+        hi[0] = _mm_max_ps(hi[0], v);
+    }
+    let lanes = |v: __m128| -> Vec3 {
+        [
+            _mm_cvtss_f32(v),
+            _mm_cvtss_f32(_mm_shuffle_ps::<0b01_01_01_01>(v, v)),
+            _mm_cvtss_f32(_mm_shuffle_ps::<0b10_10_10_10>(v, v)),
+        ]
+    };
+    (
+        lanes(_mm_min_ps(lo[0], lo[1])),
+        lanes(_mm_max_ps(hi[0], hi[1])),
+    )
 }
 
 #[cfg(test)]
@@ -371,8 +555,8 @@ mod tests {
         let keys: Vec<Vec3> = items.iter().map(|(p, _)| *p).collect();
         let mut outputs = vec![(); items.len()];
         let mut tree = BoxTree::empty();
-        tree.rebuild(&mut items, &mut outputs, 8, &|i| {
-            (keys[i as usize], keys[i as usize], ())
+        tree.rebuild(&mut items, &mut outputs[..], 8, &|i, _, _| {
+            (keys[i as usize], keys[i as usize])
         });
         let mut seen = vec![0u32; items.len()];
         let mut stack = vec![tree.root];
@@ -389,7 +573,7 @@ mod tests {
                         .flatten()
                     {
                         let p = items[i].0;
-                        assert!((0..3).all(|a| node.lo[c][a] <= p[a] && p[a] <= node.hi[c][a]));
+                        assert!((0..3).all(|a| node.lo(c)[a] <= p[a] && p[a] <= node.hi(c)[a]));
                     }
                     stack.push(node.child[c]);
                 }

@@ -43,12 +43,10 @@
 use std::sync::atomic::{AtomicI32, Ordering};
 use std::sync::OnceLock;
 
-use rayon::prelude::*;
-
 use super::topology::NO_TRIANGLE;
 use super::triangle::triangles_cross;
 use super::winding::DEFAULT_BETA;
-use super::{validate_bound, Bvh, ClosestPoint, Feature, QUERY_CHUNK};
+use super::{validate_bound, Bvh, ClosestPoint, Feature};
 use crate::error::GeometryError;
 use crate::vec3::{self, Vec3};
 
@@ -174,14 +172,9 @@ impl Bvh {
                 out.len()
             )));
         }
-        queries
-            .par_chunks(QUERY_CHUNK)
-            .zip(out.par_chunks_mut(QUERY_CHUNK))
-            .for_each(|(q, o)| {
-                for (q, o) in q.iter().zip(o) {
-                    *o = self.signed_distance_unchecked(*q, options);
-                }
-            });
+        self.map_coherent(queries, out, |q, warm| {
+            self.signed_and_closest(q, options, warm).0
+        });
         Ok(())
     }
 
@@ -199,37 +192,33 @@ impl Bvh {
             closest: None,
         };
         let mut out = vec![empty; queries.len()];
-        queries
-            .par_chunks(QUERY_CHUNK)
-            .zip(out.par_chunks_mut(QUERY_CHUNK))
-            .for_each(|(q, o)| {
-                for (q, o) in q.iter().zip(o) {
-                    let (signed_distance, closest) = self.signed_and_closest(*q, options);
-                    *o = SignedClosestPoint {
-                        signed_distance,
-                        closest,
-                    };
-                }
-            });
+        self.map_coherent(queries, &mut out, |q, warm| {
+            let (signed_distance, closest) = self.signed_and_closest(q, options, warm);
+            SignedClosestPoint {
+                signed_distance,
+                closest,
+            }
+        });
         Ok(out)
     }
 
     fn signed_distance_unchecked(&self, q: Vec3, options: &SignedDistanceOptions) -> f32 {
-        self.signed_and_closest(q, options).0
+        self.signed_and_closest(q, options, &mut None).0
     }
 
     /// Signed distance and the closest point behind it (`None` beyond the truncation
-    /// distance or for a non-finite query).
+    /// distance or for a non-finite query); `warm` as in `Bvh::closest_point_from`.
     fn signed_and_closest(
         &self,
         q: Vec3,
         options: &SignedDistanceOptions,
+        warm: &mut Option<usize>,
     ) -> (f32, Option<ClosestPoint>) {
         if !q.iter().all(|c| c.is_finite()) {
             return (f32::NAN, None);
         }
         let bound = options.max_distance.unwrap_or(f32::INFINITY);
-        let Some(closest) = self.closest_point_within(q, bound) else {
+        let Some(closest) = self.closest_point_from(q, bound, warm) else {
             // Farther than the truncation distance: no closest feature to judge by.
             let inside = self.fast_winding_number(q, options.beta, None) >= 0.5;
             return (if inside { -bound } else { bound }, None);
