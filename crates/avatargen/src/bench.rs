@@ -14,6 +14,9 @@ pub struct GeneratorBench {
     pub name: String,
     pub forward: Duration,
     pub forward_backward: Duration,
+    /// Forward+backward of the mapping and tri-plane synthesis alone (the rest of
+    /// `forward_backward` is rendering and super-resolution).
+    pub synthesis_forward_backward: Duration,
     pub stages: GeneratorTimings,
     pub evaluated_fraction: f64,
 }
@@ -25,6 +28,15 @@ pub fn paper_at_128() -> Config {
     c.name = "paper@128".into();
     c.generator.neural_resolution_final = 64;
     c.generator.image_resolution = 128;
+    c
+}
+
+/// `config` with every block in float32, to show what mixed precision buys.
+pub fn all_float32(config: &Config) -> Config {
+    let mut c = config.clone();
+    c.name = format!("{} f32", c.name);
+    c.generator.bf16_synthesis_blocks = 0;
+    c.generator.bf16_superres = false;
     c
 }
 
@@ -78,15 +90,29 @@ pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Resul
         loss.backward();
         both.push(started.elapsed());
     }
+    let mut synthesis_both = Vec::new();
+    for _ in 0..repeats.max(1) + 1 {
+        let started = Instant::now();
+        let ws = model
+            .generator
+            .map(&input.z, &input.conditioning_camera, 1.0, false);
+        let planes = model
+            .generator
+            .triplane(&ws, crate::stylegan::NoiseMode::Random);
+        planes.mean(Kind::Float).backward();
+        synthesis_both.push(started.elapsed());
+    }
     // The first pass of each kind warms allocators and caches; it does not count.
     forward.remove(0);
     both.remove(0);
+    synthesis_both.remove(0);
     stages.remove(0);
     let middle = stages.len() / 2;
     Ok(GeneratorBench {
         name: config.name.clone(),
         forward: median(forward),
         forward_backward: median(both),
+        synthesis_forward_backward: median(synthesis_both),
         stages: stages[middle],
         evaluated_fraction: evaluated,
     })
@@ -94,10 +120,11 @@ pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Resul
 
 pub fn print_generator_table(rows: &[GeneratorBench]) {
     println!(
-        "{:<10} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>6}",
+        "{:<14} {:>9} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>6}",
         "config",
         "fwd s",
         "fwd+bwd s",
+        "synth f+b",
         "mapping",
         "synth",
         "posing",
@@ -112,10 +139,11 @@ pub fn print_generator_table(rows: &[GeneratorBench]) {
         let s = &r.stages;
         let ms = |d: Duration| format!("{:.0}ms", d.as_secs_f64() * 1e3);
         println!(
-            "{:<10} {:>9.3} {:>9.3} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>5.1}%",
+            "{:<14} {:>9.3} {:>9.3} {:>9.3} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>5.1}%",
             r.name,
             r.forward.as_secs_f64(),
             r.forward_backward.as_secs_f64(),
+            r.synthesis_forward_backward.as_secs_f64(),
             ms(s.mapping),
             ms(s.synthesis),
             ms(s.posing),

@@ -68,6 +68,16 @@ pub struct GeneratorConfig {
     pub body_guided_bounds: bool,
     /// Background of the feature image (raw RGB in [−1, 1] for the first three channels).
     pub background: f32,
+    /// How many of the highest-resolution tri-plane synthesis blocks compute in
+    /// bfloat16 (StyleGAN2's mixed precision, `num_fp16_res`). Parameters, optimiser
+    /// state and the tri-plane itself stay float32. Fast on GPUs and on CPUs with
+    /// AMX/AVX-512 BF16; slower than float32 on CPUs without them. Absent in older
+    /// configs: 0, all float32.
+    #[serde(default)]
+    pub bf16_synthesis_blocks: usize,
+    /// The two super-resolution blocks compute in bfloat16.
+    #[serde(default)]
+    pub bf16_superres: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -105,6 +115,10 @@ pub struct TrainConfig {
     pub disc_channel_max: usize,
     pub disc_mapping_layers: usize,
     pub snapshot_kimg: f64,
+    /// Highest-resolution discriminator blocks computed in bfloat16 (see
+    /// `GeneratorConfig::bf16_synthesis_blocks`); absent in older configs: 0.
+    #[serde(default)]
+    pub disc_bf16_blocks: usize,
 }
 
 impl TrainConfig {
@@ -123,6 +137,7 @@ impl TrainConfig {
             disc_channel_max: 512,
             disc_mapping_layers: 8,
             snapshot_kimg: 200.0,
+            disc_bf16_blocks: 4,
         }
     }
 
@@ -135,6 +150,7 @@ impl TrainConfig {
             disc_channel_max: 128,
             disc_mapping_layers: 2,
             snapshot_kimg: 1.0,
+            disc_bf16_blocks: 0,
             ..TrainConfig::paper()
         }
     }
@@ -190,6 +206,8 @@ impl Config {
                 cull_empty_samples: true,
                 body_guided_bounds: true,
                 background: 1.0,
+                bf16_synthesis_blocks: 4,
+                bf16_superres: true,
             },
             loss: LossConfig::paper(),
             train: TrainConfig::paper(),
@@ -218,6 +236,8 @@ impl Config {
         g.deformation_hidden = 64;
         g.deformation_layers = 3;
         g.deformation_frequencies = 4;
+        g.bf16_synthesis_blocks = 0;
+        g.bf16_superres = false;
         c.train = TrainConfig::tiny();
         c
     }

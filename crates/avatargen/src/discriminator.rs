@@ -11,7 +11,7 @@ use crate::stylegan::layers::{
     Activation, Conv2d, Conv2dConfig, FullyConnected, FullyConnectedConfig,
 };
 use crate::stylegan::mapping::{Mapping, MappingConfig};
-use crate::stylegan::upfirdn::resize_bilinear_aa;
+use crate::stylegan::upfirdn::{cast, channels_last, resize_bilinear_aa};
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
@@ -33,6 +33,10 @@ pub struct DiscriminatorConfig {
     pub mapping_layers: i64,
     /// Minibatch-std group size (4); 0 or 1 disables the layer's grouping benefit.
     pub mbstd_group: i64,
+    /// How many of the highest-resolution blocks compute in bfloat16 (StyleGAN2-ADA and
+    /// EG3D run 4 in float16 on GPU); the epilogue and the parameters stay float32.
+    #[serde(default)]
+    pub bf16_blocks: i64,
 }
 
 impl DiscriminatorConfig {
@@ -46,6 +50,7 @@ impl DiscriminatorConfig {
             channel_max: 128,
             mapping_layers: 2,
             mbstd_group: 4,
+            bf16_blocks: 0,
         }
     }
 
@@ -59,6 +64,7 @@ impl DiscriminatorConfig {
             channel_max: 512,
             mapping_layers: 8,
             mbstd_group: 4,
+            bf16_blocks: 4,
         }
     }
 
@@ -197,6 +203,7 @@ pub struct DiscriminatorBlock {
     pub conv0: Conv2d,
     pub conv1: Conv2d,
     pub skip: Conv2d,
+    kind: Kind,
 }
 
 impl DiscriminatorBlock {
@@ -207,6 +214,7 @@ impl DiscriminatorBlock {
         tmp_channels: i64,
         out_channels: i64,
         img_channels: i64,
+        bf16: bool,
     ) -> Self {
         let lrelu = |i, o, k| Conv2dConfig {
             activation: Activation::Lrelu,
@@ -235,13 +243,16 @@ impl DiscriminatorBlock {
             conv0,
             conv1,
             skip,
+            kind: if bf16 { Kind::BFloat16 } else { Kind::Float },
         }
     }
 
+    /// Features in this block's kind (float32 or bfloat16).
     pub fn forward(&self, x: Option<&Tensor>, img: &Tensor) -> Tensor {
+        let prepare = |x: &Tensor| channels_last(&cast(x, self.kind));
         let x = match (&self.fromrgb, x) {
-            (Some(f), _) => f.forward(img),
-            (None, Some(x)) => x.shallow_clone(),
+            (Some(f), _) => f.forward(&prepare(img)),
+            (None, Some(x)) => prepare(x),
             (None, None) => panic!("DiscriminatorBlock: features required after the first block"),
         };
         let half = std::f64::consts::FRAC_1_SQRT_2;
@@ -307,10 +318,12 @@ impl Discriminator {
         if let Err(e) = cfg.validate() {
             panic!("{e}");
         }
-        let blocks = cfg
-            .block_resolutions()
+        let resolutions = cfg.block_resolutions();
+        let bf16_blocks = cfg.bf16_blocks.max(0) as usize;
+        let blocks = resolutions
             .into_iter()
-            .map(|r| {
+            .enumerate()
+            .map(|(index, r)| {
                 let in_channels = if r == cfg.resolution {
                     0
                 } else {
@@ -322,6 +335,7 @@ impl Discriminator {
                     cfg.channels_at(r),
                     cfg.channels_at(r / 2),
                     cfg.in_channels,
+                    index < bf16_blocks,
                 )
             })
             .collect();
@@ -368,7 +382,8 @@ impl Discriminator {
         for block in &self.blocks {
             x = Some(block.forward(x.as_ref(), &img));
         }
-        self.epilogue.forward(&x.unwrap())
+        self.epilogue
+            .forward(&cast(&x.expect("at least one block"), Kind::Float))
     }
 
     /// The conditioning embedding (B, cmap_dim), None when unconditional.

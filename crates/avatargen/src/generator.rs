@@ -125,6 +125,7 @@ impl Generator {
             out_channels: 3 * g.triplane_channels as i64,
             channel_base: g.channel_base as i64,
             channel_max: g.channel_max as i64,
+            bf16_blocks: g.bf16_synthesis_blocks as i64,
         };
         let superres = SuperResolutionConfig {
             in_channels: g.feature_channels as i64,
@@ -132,6 +133,7 @@ impl Generator {
             out_resolution: g.image_resolution as i64,
             w_dim: g.w_dim as i64,
             channels: [g.superres_channels[0] as i64, g.superres_channels[1] as i64],
+            bf16: g.bf16_superres,
         };
         Ok(Generator {
             config: config.clone(),

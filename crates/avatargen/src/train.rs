@@ -102,6 +102,7 @@ impl Trainer {
             channel_max: t.disc_channel_max as i64,
             mapping_layers: t.disc_mapping_layers as i64,
             mbstd_group: 4,
+            bf16_blocks: t.disc_bf16_blocks as i64,
         };
         let discriminator = Discriminator::new(discriminator_vs.root() / "image", &d_config);
         let face = t

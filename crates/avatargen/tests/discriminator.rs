@@ -14,6 +14,7 @@ fn small(resolution: i64, in_channels: i64, c_dim: i64) -> DiscriminatorConfig {
         channel_max: 16,
         mapping_layers: 2,
         mbstd_group: 4,
+        bf16_blocks: 0,
     }
 }
 

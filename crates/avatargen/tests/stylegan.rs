@@ -386,6 +386,7 @@ fn superres_factors() {
             out_resolution: outr,
             w_dim: 8,
             channels: [8, 4],
+            bf16: false,
         };
         assert_eq!(cfg.work_resolution(), work);
         let sr = SuperResolution::new(vs.root(), &cfg);
@@ -409,6 +410,7 @@ fn superres_factors() {
         out_resolution: 64,
         w_dim: 8,
         channels: [8, 4],
+        bf16: false,
     };
     assert!(bad.validate().is_err());
 }
@@ -457,6 +459,7 @@ fn const_noise_is_reproducible() {
         out_channels: 6,
         channel_base: 256,
         channel_max: 16,
+        bf16_blocks: 0,
     };
     let rcfg = SuperResolutionConfig {
         in_channels: 6,
@@ -464,6 +467,7 @@ fn const_noise_is_reproducible() {
         out_resolution: 32,
         w_dim: 16,
         channels: [8, 8],
+        bf16: false,
     };
     let build = || {
         let vs = nn::VarStore::new(Device::Cpu);
@@ -524,6 +528,7 @@ fn every_parameter_gets_a_gradient() {
         out_channels: 6,
         channel_base: 256,
         channel_max: 16,
+        bf16_blocks: 0,
     };
     let rcfg = SuperResolutionConfig {
         in_channels: 6,
@@ -531,6 +536,7 @@ fn every_parameter_gets_a_gradient() {
         out_resolution: 32,
         w_dim: 16,
         channels: [8, 8],
+        bf16: false,
     };
     let map = Mapping::new(vs.root() / "mapping", &mcfg);
     let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
@@ -622,5 +628,128 @@ fn timing_forward_cpu_batch1() {
                 rcfg.out_resolution
             );
         });
+    }
+}
+
+/// Relative L2 error of `a` against the reference `b`.
+fn relative_error(a: &Tensor, b: &Tensor) -> f64 {
+    let a = a.to_kind(Kind::Float);
+    let b = b.to_kind(Kind::Float);
+    ((&a - &b).norm().double_value(&[])) / b.norm().double_value(&[]).max(1e-12)
+}
+
+#[test]
+fn channels_last_keeps_values_and_resampling_keeps_the_layout() {
+    // Channels-last is what makes oneDNN's convolutions fast; a path that silently falls
+    // back to NCHW still computes the right values, so only the strides show it.
+    use avatargen::stylegan::upfirdn::{channels_last, is_channels_last};
+    tch::manual_seed(21);
+    let x = Tensor::randn([2, 5, 7, 6], (Kind::Float, Device::Cpu));
+    assert!(!is_channels_last(&x));
+    let y = channels_last(&x);
+    assert!(is_channels_last(&y));
+    assert_eq!(y.stride(), [7 * 6 * 5, 1, 6 * 5, 5]);
+    assert!(y.equal(&x));
+    // Every resampling path gives channels-last output and the NCHW result.
+    for out in [
+        upsample2d(&x),
+        downsample2d(&x),
+        conv2d_resample(
+            &x,
+            &Tensor::randn([4, 5, 3, 3], (Kind::Float, Device::Cpu)),
+            2,
+            1,
+            1,
+        ),
+        conv2d_resample(
+            &x,
+            &Tensor::randn([4, 5, 3, 3], (Kind::Float, Device::Cpu)),
+            1,
+            2,
+            1,
+        ),
+    ] {
+        assert!(is_channels_last(&out), "strides {:?}", out.stride());
+    }
+    // The values of these paths are pinned by the direct-loop references above, which
+    // now run through the channels-last code.
+}
+
+/// A tiny synthesis + super-resolution pair, optionally in bfloat16, in its own store.
+fn tiny_backbone(bf16: bool) -> (nn::VarStore, Synthesis, SuperResolution) {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let scfg = SynthesisConfig {
+        w_dim: 16,
+        resolution: 32,
+        out_channels: 6,
+        channel_base: 512,
+        channel_max: 32,
+        bf16_blocks: if bf16 { 2 } else { 0 },
+    };
+    let rcfg = SuperResolutionConfig {
+        in_channels: 6,
+        in_resolution: 16,
+        out_resolution: 64,
+        w_dim: 16,
+        channels: [16, 8],
+        bf16,
+    };
+    let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
+    let sr = SuperResolution::new(vs.root() / "superres", &rcfg);
+    (vs, syn, sr)
+}
+
+#[test]
+fn bfloat16_blocks_track_the_float32_network() {
+    tch::manual_seed(22);
+    let (vs32, syn32, sr32) = tiny_backbone(false);
+    set_noise_strength(&vs32, 0.3);
+    let (mut vs16, syn16, sr16) = tiny_backbone(true);
+    // Same parameters: the precision is not part of the names or shapes.
+    vs16.copy(&vs32).unwrap();
+    let ws = Tensor::randn([2, syn32.num_ws(), 16], (Kind::Float, Device::Cpu));
+    let run = |syn: &Synthesis, sr: &SuperResolution| {
+        let planes = syn.forward(&ws, NoiseMode::Const);
+        let image = sr.forward(
+            &planes.narrow(1, 0, 3),
+            &planes.narrow(1, 0, 6),
+            &ws,
+            NoiseMode::Const,
+        );
+        (planes, image)
+    };
+    let (p32, i32_) = run(&syn32, &sr32);
+    let (p16, i16_) = run(&syn16, &sr16);
+    // Outputs stay float32 whatever the blocks computed in.
+    assert_eq!(p16.kind(), Kind::Float);
+    assert_eq!(i16_.kind(), Kind::Float);
+    // bfloat16 keeps 8 bits of mantissa (relative steps of 2^-8) and oneDNN accumulates
+    // in float32, so the networks agree to about a percent but not to float32 precision.
+    let (ep, ei) = (relative_error(&p16, &p32), relative_error(&i16_, &i32_));
+    assert!(ep < 2e-2 && ei < 2e-2, "relative errors {ep} {ei}");
+    assert!(
+        ep > 1e-5,
+        "bfloat16 blocks must actually compute in bfloat16 ({ep})"
+    );
+    // Gradients reach every parameter in float32 and point the same way.
+    let loss = |(p, i): (Tensor, Tensor)| p.square().mean(Kind::Float) + i.mean(Kind::Float);
+    loss(run(&syn32, &sr32)).backward();
+    loss(run(&syn16, &sr16)).backward();
+    let reference = vs32.variables();
+    for (name, v16) in vs16.variables() {
+        if !v16.requires_grad() {
+            continue;
+        }
+        let g16 = v16.grad();
+        let g32 = reference[&name].grad();
+        assert!(g16.defined(), "{name} got no gradient");
+        assert_eq!(g16.kind(), Kind::Float, "{name}");
+        let n32 = g32.norm().double_value(&[]);
+        if n32 < 1e-8 {
+            continue;
+        }
+        let cosine =
+            (&g16 * &g32).sum(Kind::Float).double_value(&[]) / (g16.norm().double_value(&[]) * n32);
+        assert!(cosine > 0.99, "{name}: gradient cosine {cosine}");
     }
 }

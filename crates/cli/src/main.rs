@@ -253,9 +253,11 @@ fn main() -> Result<()> {
         Command::Bench { what } => match what {
             BenchWhat::Generator { repeats, full } => {
                 let device = tch::Device::cuda_if_available();
+                let paper_at_128 = avatargen::bench::paper_at_128();
                 let mut configs = vec![
                     avatargen::config::Config::tiny(),
-                    avatargen::bench::paper_at_128(),
+                    avatargen::bench::all_float32(&paper_at_128),
+                    paper_at_128,
                 ];
                 if full {
                     configs.push(avatargen::config::Config::paper());

@@ -47,7 +47,7 @@ pub fn bias_act(x: &Tensor, bias: Option<&Tensor>, act: Activation, gain: f64) -
         Some(b) => {
             let mut shape = vec![1i64; x.dim()];
             shape[1] = -1;
-            x + b.reshape(shape.as_slice())
+            x + super::upfirdn::cast(b, x.kind()).reshape(shape.as_slice())
         }
         None => x.shallow_clone(),
     };

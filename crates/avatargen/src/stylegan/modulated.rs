@@ -3,7 +3,7 @@
 //! variance, which replaces AdaIN without its droplet artefacts.
 
 use super::layers::{bias_act, Activation, FullyConnected, FullyConnectedConfig};
-use super::upfirdn::conv2d_resample;
+use super::upfirdn::{cast, conv2d_resample};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
@@ -105,9 +105,18 @@ pub fn modulated_conv2d_batched(
     up: i64,
 ) -> Tensor {
     let (b, i, _, _, o, _) = check_shapes(x, weight, styles);
-    let y = conv2d_resample(&(x * styles.reshape([b, i, 1, 1])), weight, up, 1, 1);
+    let kind = x.kind();
+    let y = conv2d_resample(
+        &(x * cast(styles, kind).reshape([b, i, 1, 1])),
+        weight,
+        up,
+        1,
+        1,
+    );
     if demodulate {
-        y * demod_coefficients(weight, styles).reshape([b, o, 1, 1])
+        // The coefficients are computed in float32 (a sum of many squares) and only
+        // applied in the activations' kind.
+        y * cast(&demod_coefficients(weight, styles), kind).reshape([b, o, 1, 1])
     } else {
         y
     }
@@ -206,8 +215,11 @@ impl ModulatedConv2d {
         let (b, _, h, w) = y.size4().unwrap();
         let y = match (&self.noise_strength, &self.noise_const, noise_mode) {
             (Some(strength), _, NoiseMode::Random) => {
-                let n = Tensor::randn([b, 1, h, w], (y.kind(), y.device()));
-                y + n * strength
+                // Drawn in float32 whatever the block's kind, so the random stream and the
+                // noise images do not depend on the precision.
+                let n = Tensor::randn([b, 1, h, w], (Kind::Float, y.device()));
+                let kind = y.kind();
+                y + cast(&(n * strength), kind)
             }
             (Some(strength), Some(buf), NoiseMode::Const) => {
                 assert_eq!(
@@ -216,7 +228,8 @@ impl ModulatedConv2d {
                     "ModulatedConv2d: Const noise is stored at {0}x{0}, the layer produced {h}x{w}",
                     self.resolution
                 );
-                y + buf * strength
+                let kind = y.kind();
+                y + cast(&(buf * strength), kind)
             }
             _ => y,
         };

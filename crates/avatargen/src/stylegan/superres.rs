@@ -20,6 +20,9 @@ pub struct SuperResolutionConfig {
     pub w_dim: i64,
     /// Widths of the two blocks.
     pub channels: [i64; 2],
+    /// Both blocks compute in bfloat16 (EG3D runs them in float16 on GPU).
+    #[serde(default)]
+    pub bf16: bool,
 }
 
 impl SuperResolutionConfig {
@@ -30,6 +33,7 @@ impl SuperResolutionConfig {
             out_resolution: 64,
             w_dim: 128,
             channels: [64, 32],
+            bf16: false,
         }
     }
 
@@ -42,6 +46,7 @@ impl SuperResolutionConfig {
             out_resolution: 512,
             w_dim: 512,
             channels: [128, 64],
+            bf16: true,
         }
     }
 
@@ -104,6 +109,7 @@ impl SuperResolution {
                 resolution: r0,
                 img_channels: 3,
                 up: n == 2,
+                bf16: cfg.bf16,
             },
         );
         let block1 = SynthesisBlock::new(
@@ -115,6 +121,7 @@ impl SuperResolution {
                 resolution: cfg.out_resolution,
                 img_channels: 3,
                 up: n >= 1,
+                bf16: cfg.bf16,
             },
         );
         SuperResolution {

@@ -3,10 +3,10 @@
 //! it produces EG3D's tri-plane, `out_channels` = 3 planes x C features.
 
 use super::modulated::{ModulatedConv2d, ModulatedConvConfig, NoiseMode, ToRgb, ToRgbConfig};
-use super::upfirdn::upsample2d;
+use super::upfirdn::{cast, channels_last, upsample2d};
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
-use tch::{nn, Tensor};
+use tch::{nn, Kind, Tensor};
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct SynthesisConfig {
@@ -17,6 +17,11 @@ pub struct SynthesisConfig {
     pub out_channels: i64,
     pub channel_base: i64,
     pub channel_max: i64,
+    /// How many of the highest-resolution blocks compute in bfloat16 (StyleGAN2's
+    /// `num_fp16_res`; bfloat16 keeps float32's range, so no clamping is needed).
+    /// Parameters and the skip image stay float32.
+    #[serde(default)]
+    pub bf16_blocks: i64,
 }
 
 impl SynthesisConfig {
@@ -28,6 +33,7 @@ impl SynthesisConfig {
             out_channels: 48,
             channel_base: 4096,
             channel_max: 128,
+            bf16_blocks: 0,
         }
     }
 
@@ -39,6 +45,7 @@ impl SynthesisConfig {
             out_channels: 96,
             channel_base: 32768,
             channel_max: 512,
+            bf16_blocks: 4,
         }
     }
 
@@ -90,6 +97,9 @@ pub struct SynthesisBlockConfig {
     pub img_channels: i64,
     /// Whether the first conv (and the skip image) doubles the resolution.
     pub up: bool,
+    /// Compute in bfloat16 (features come out bfloat16, the skip image float32).
+    #[serde(default)]
+    pub bf16: bool,
 }
 
 /// Two modulated 3x3 convs (one after the constant in the 4x4 block) and a ToRGB whose
@@ -102,6 +112,7 @@ pub struct SynthesisBlock {
     pub conv1: ModulatedConv2d,
     pub torgb: ToRgb,
     up: bool,
+    kind: Kind,
 }
 
 impl SynthesisBlock {
@@ -137,6 +148,11 @@ impl SynthesisBlock {
             conv1,
             torgb,
             up: cfg.up && cfg.in_channels > 0,
+            kind: if cfg.bf16 {
+                Kind::BFloat16
+            } else {
+                Kind::Float
+            },
         }
     }
 
@@ -170,20 +186,22 @@ impl SynthesisBlock {
             "SynthesisBlock: wrong number of ws"
         );
         let w = |i: i64| ws.select(1, i);
+        // Channels-last in the block's kind: see `upfirdn` for why.
+        let prepare = |x: &Tensor| channels_last(&cast(x, self.kind));
         let (x, next) = match (&self.constant, &self.conv0) {
             (Some(c), _) => {
                 let b = ws.size()[0];
                 let x = c.unsqueeze(0).expand([b, -1, -1, -1], false);
-                (self.conv1.forward(&x, &w(0), noise_mode), 1)
+                (self.conv1.forward(&prepare(&x), &w(0), noise_mode), 1)
             }
             (None, Some(conv0)) => {
                 let x = x.expect("SynthesisBlock: input features required after the first block");
-                let x = conv0.forward(x, &w(0), noise_mode);
+                let x = conv0.forward(&prepare(x), &w(0), noise_mode);
                 (self.conv1.forward(&x, &w(1), noise_mode), 2)
             }
             (None, None) => unreachable!(),
         };
-        let y = self.torgb.forward(&x, &w(next));
+        let y = cast(&self.torgb.forward(&x, &w(next)), Kind::Float);
         let img = match img {
             Some(img) if self.up => upsample2d(img) + y,
             Some(img) => img + y,
@@ -204,10 +222,12 @@ impl Synthesis {
         if let Err(e) = cfg.validate() {
             panic!("{e}");
         }
-        let blocks = cfg
-            .block_resolutions()
+        let resolutions = cfg.block_resolutions();
+        let first_bf16 = resolutions.len() as i64 - cfg.bf16_blocks.max(0);
+        let blocks = resolutions
             .into_iter()
-            .map(|r| {
+            .enumerate()
+            .map(|(index, r)| {
                 let in_channels = if r == 4 { 0 } else { cfg.channels_at(r / 2) };
                 SynthesisBlock::new(
                     &vs / format!("b{r}"),
@@ -218,6 +238,7 @@ impl Synthesis {
                         resolution: r,
                         img_channels: cfg.out_channels,
                         up: true,
+                        bf16: index as i64 >= first_bf16,
                     },
                 )
             })

@@ -5,8 +5,49 @@
 //! StyleGAN2's: `pad = [x0, x1, y0, y1]` is added (negative: cropped) after zero
 //! insertion and before filtering, so an input of size `h` gives
 //! `(h * up + y0 + y1 - taps) / down + 1` rows.
+//!
+//! # Memory layout and precision
+//!
+//! Everything here keeps its input channels-last ("NHWC strides on an NCHW shape", what
+//! PyTorch's `channels_last` memory format is): oneDNN's convolutions run 1.3x faster on
+//! it in float32, its depthwise FIR filters 3x faster, and in bfloat16 (AMX) a 3x3
+//! convolution 4-5x faster than float32 NCHW (`tools`-free measurements in the session
+//! notes of issue 5). Weights and filter taps are cast to the activations' kind, so a
+//! block runs in bfloat16 by casting only its input.
 
-use tch::Tensor;
+use tch::{Kind, Tensor};
+
+/// `x` (N, C, H, W) with channels-last strides (a copy unless it already has them);
+/// other ranks are returned as they are.
+pub fn channels_last(x: &Tensor) -> Tensor {
+    if is_channels_last(x) {
+        return x.shallow_clone();
+    }
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+/// True for a 4-D tensor laid out channels-last (any layout for sizes where the two
+/// coincide, as PyTorch does not distinguish them either).
+pub fn is_channels_last(x: &Tensor) -> bool {
+    let Ok((_, c, h, w)) = x.size4() else {
+        return true;
+    };
+    let stride = x.stride();
+    let dense = |size: i64, got: i64, want: i64| size == 1 || got == want;
+    dense(c, stride[1], 1)
+        && dense(w, stride[3], c)
+        && dense(h, stride[2], w * c)
+        && dense(x.size()[0], stride[0], h * w * c)
+}
+
+/// `x` cast to `kind` (no copy when it already has it).
+pub fn cast(x: &Tensor, kind: Kind) -> Tensor {
+    if x.kind() == kind {
+        x.shallow_clone()
+    } else {
+        x.to_kind(kind)
+    }
+}
 
 /// The binomial filter StyleGAN2 uses for every resampling step (unnormalised).
 pub const FIR_TAPS: [f64; 4] = [1.0, 3.0, 3.0, 1.0];
@@ -25,13 +66,18 @@ pub fn upfirdn2d(x: &Tensor, f: &[f64], up: i64, down: i64, pad: [i64; 4], gain:
     assert!(up >= 1 && down >= 1, "upfirdn2d: up and down must be >= 1");
     assert!(!f.is_empty(), "upfirdn2d: empty filter");
     let (n, c, h, w) = x.size4().expect("upfirdn2d expects an NCHW tensor");
-    // Zero insertion through a reshape keeps the graph cheap and twice differentiable.
+    let (kind, device) = (x.kind(), x.device());
+    let x = channels_last(x);
+    // Zero insertion through a reshape keeps the graph cheap and twice differentiable;
+    // done on the NHWC view so the result is channels-last without another copy.
     let mut y = if up > 1 {
-        x.reshape([n, c, h, 1, w, 1])
-            .constant_pad_nd([0, up - 1, 0, 0, 0, up - 1])
-            .reshape([n, c, h * up, w * up])
+        x.permute([0, 2, 3, 1])
+            .reshape([n, h, 1, w, 1, c])
+            .constant_pad_nd([0, 0, 0, up - 1, 0, 0, 0, up - 1])
+            .reshape([n, h * up, w * up, c])
+            .permute([0, 3, 1, 2])
     } else {
-        x.shallow_clone()
+        x
     };
     // Negative pads crop, as in StyleGAN2.
     y = y.constant_pad_nd([pad[0], pad[1], pad[2], pad[3]]);
@@ -39,9 +85,7 @@ pub fn upfirdn2d(x: &Tensor, f: &[f64], up: i64, down: i64, pad: [i64; 4], gain:
     let axis_gain = gain.sqrt();
     // Reversed taps turn torch's correlation into a convolution.
     let taps: Vec<f32> = f.iter().rev().map(|t| (t * axis_gain) as f32).collect();
-    let taps = Tensor::from_slice(&taps)
-        .to_kind(x.kind())
-        .to_device(x.device());
+    let taps = Tensor::from_slice(&taps).to_kind(kind).to_device(device);
     // Depthwise (groups = C) rather than channels folded into the batch: the depthwise
     // kernels are several times faster on CPU for these thin filters.
     let fx = taps
@@ -86,6 +130,8 @@ pub fn conv2d_resample(x: &Tensor, w: &Tensor, up: i64, down: i64, groups: i64) 
         "conv2d_resample: up and down together are not used"
     );
     let (out_ch, in_per_group, kh, kw) = w.size4().expect("conv2d_resample: OIHW weight");
+    let x = &channels_last(x);
+    let w = &cast(w, x.kind());
     assert_eq!(kh, kw, "conv2d_resample: square kernels only");
     let k = kw;
     let padding = k / 2;
