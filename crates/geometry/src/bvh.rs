@@ -221,16 +221,28 @@ impl Bvh {
             hi: [&mut hi_x[..n], &mut hi_y[..n], &mut hi_z[..n]],
         };
         self.tree
-            .rebuild(&mut self.items, outputs, LEAF_TRIANGLES, &|t, out, j| {
-                let [a, b, c] = corners_of(t);
-                let lo = smaller3(smaller3(a, b), c);
-                let hi = larger3(larger3(a, b), c);
-                out.corners[j] = [a, b, c];
-                for axis in 0..3 {
-                    out.lo[axis][j] = lo[axis];
-                    out.hi[axis][j] = hi[axis];
+            .rebuild(&mut self.items, outputs, LEAF_TRIANGLES, &|leaf, out| {
+                let mut leaf_lo = [f32::INFINITY; 3];
+                let mut leaf_hi = [f32::NEG_INFINITY; 3];
+                let [lo_x, lo_y, lo_z] = out.lo;
+                let [hi_x, hi_y, hi_z] = out.hi;
+                let slots = out
+                    .corners
+                    .iter_mut()
+                    .zip(lo_x.iter_mut().zip(lo_y.iter_mut().zip(lo_z)))
+                    .zip(hi_x.iter_mut().zip(hi_y.iter_mut().zip(hi_z)));
+                for (&(_, t), ((corners, (lx, (ly, lz))), (hx, (hy, hz)))) in leaf.iter().zip(slots)
+                {
+                    let [a, b, c] = corners_of(t);
+                    let lo = smaller3(smaller3(a, b), c);
+                    let hi = larger3(larger3(a, b), c);
+                    *corners = [a, b, c];
+                    (*lx, *ly, *lz) = (lo[0], lo[1], lo[2]);
+                    (*hx, *hy, *hz) = (hi[0], hi[1], hi[2]);
+                    leaf_lo = smaller3(leaf_lo, lo);
+                    leaf_hi = larger3(leaf_hi, hi);
                 }
-                (lo, hi)
+                (leaf_lo, leaf_hi)
             });
         self.positions_of_ids.resize(self.items.len(), 0);
         for (position, &(_, t)) in self.items.iter().enumerate() {
@@ -606,15 +618,18 @@ impl NearestVisitor for ClosestTriangle<'_> {
         let mut lane = 0;
         while lane < count {
             let at = start + lane;
+            let d2: &mut [f32; LANES] = (&mut box_d2[lane..lane + LANES])
+                .try_into()
+                .expect("lanes fit the leaf");
             for ((lo, hi), &q) in self.box_lo.iter().zip(self.box_hi).zip(&q) {
-                let lo: [f32; LANES] = lo[at..at + LANES].try_into().expect("lanes are padded");
-                let hi: [f32; LANES] = hi[at..at + LANES].try_into().expect("lanes are padded");
+                let lo: &[f32; LANES] = lo[at..at + LANES].try_into().expect("lanes are padded");
+                let hi: &[f32; LANES] = hi[at..at + LANES].try_into().expect("lanes are padded");
                 for l in 0..LANES {
                     let below = lo[l] - q;
                     let above = q - hi[l];
                     let d = if below > above { below } else { above };
                     let d = if d > 0.0 { d } else { 0.0 };
-                    box_d2[lane + l] += d * d;
+                    d2[l] += d * d;
                 }
             }
             lane += LANES;

@@ -27,7 +27,7 @@
 
 use rayon::prelude::*;
 
-use crate::bvh::boxtree::{morton_order, BoxTree, NearestVisitor};
+use crate::bvh::boxtree::{key_bounds, morton_order, BoxTree, NearestVisitor};
 use crate::error::GeometryError;
 use crate::vec3::{self, Vec3};
 
@@ -105,10 +105,7 @@ impl KdTree {
             &mut self.items,
             &mut no_outputs[..],
             LEAF_SIZE,
-            &|i, _, _| {
-                let p = points[i as usize];
-                (p, p)
-            },
+            &|leaf, _| key_bounds(leaf),
         );
         self.points.clear();
         self.points.extend_from_slice(points);
@@ -319,13 +316,13 @@ impl<C: Collector> NearestVisitor for LeafScan<'_, C> {
         let mut lane = 0;
         while lane < count {
             let at = start + lane;
-            let xs: [f32; LANES] = tree.xs[at..at + LANES]
+            let xs: &[f32; LANES] = tree.xs[at..at + LANES]
                 .try_into()
                 .expect("lanes are padded");
-            let ys: [f32; LANES] = tree.ys[at..at + LANES]
+            let ys: &[f32; LANES] = tree.ys[at..at + LANES]
                 .try_into()
                 .expect("lanes are padded");
-            let zs: [f32; LANES] = tree.zs[at..at + LANES]
+            let zs: &[f32; LANES] = tree.zs[at..at + LANES]
                 .try_into()
                 .expect("lanes are padded");
             for l in 0..LANES {

@@ -77,18 +77,63 @@ impl Node {
     /// in the same order per child (so the same values bit for bit).
     #[inline]
     pub fn distances_squared(&self, q: Vec3) -> [f32; 2] {
-        let qxy = [q[0], q[0], q[1], q[1]];
-        let mut sq = [0.0f32; 4];
-        for l in 0..4 {
-            let d = larger(larger(self.xy_lo[l] - qxy[l], qxy[l] - self.xy_hi[l]), 0.0);
-            sq[l] = d * d;
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: SSE is part of the x86-64 baseline, so every x86-64 CPU has the
+            // one target feature this enables; it reads only `self` and `q`.
+            unsafe { self.distances_squared_sse(q) }
         }
-        let mut out = [0.0f32; 2];
-        for c in 0..2 {
-            let d = larger(larger(self.z[c] - q[2], q[2] - self.z[2 + c]), 0.0);
-            out[c] = sq[c] + sq[2 + c] + d * d;
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let qxy = [q[0], q[0], q[1], q[1]];
+            let mut sq = [0.0f32; 4];
+            for l in 0..4 {
+                let d = larger(larger(self.xy_lo[l] - qxy[l], qxy[l] - self.xy_hi[l]), 0.0);
+                sq[l] = d * d;
+            }
+            let mut out = [0.0f32; 2];
+            for c in 0..2 {
+                let d = larger(larger(self.z[c] - q[2], q[2] - self.z[2 + c]), 0.0);
+                out[c] = sq[c] + sq[2 + c] + d * d;
+            }
+            out
         }
-        out
+    }
+
+    /// [`Node::distances_squared`] in SSE registers: the search visits tens of nodes per
+    /// query and the compiler leaves this scalar (about 40 instructions instead of 12).
+    /// `maxps(a, b)` is `a > b ? a : b`, exactly [`larger`].
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "sse")]
+    #[inline]
+    fn distances_squared_sse(&self, q: Vec3) -> [f32; 2] {
+        use std::arch::x86_64::{
+            _mm_add_ps, _mm_cvtss_f32, _mm_max_ps, _mm_movehl_ps, _mm_mul_ps, _mm_set1_ps,
+            _mm_setr_ps, _mm_setzero_ps, _mm_shuffle_ps, _mm_sub_ps,
+        };
+        let load = |v: &[f32; 4]| _mm_setr_ps(v[0], v[1], v[2], v[3]);
+        let zero = _mm_setzero_ps();
+        let qxy = _mm_setr_ps(q[0], q[0], q[1], q[1]);
+        let dxy = _mm_max_ps(
+            _mm_max_ps(
+                _mm_sub_ps(load(&self.xy_lo), qxy),
+                _mm_sub_ps(qxy, load(&self.xy_hi)),
+            ),
+            zero,
+        );
+        let sxy = _mm_mul_ps(dxy, dxy);
+        let z = load(&self.z);
+        let qz = _mm_set1_ps(q[2]);
+        // Lanes 0 and 1: `z_lo - q` and `q - z_hi` of the two children.
+        let dz = _mm_max_ps(
+            _mm_max_ps(_mm_sub_ps(z, qz), _mm_sub_ps(qz, _mm_movehl_ps(z, z))),
+            zero,
+        );
+        let sum = _mm_add_ps(_mm_add_ps(sxy, _mm_movehl_ps(sxy, sxy)), _mm_mul_ps(dz, dz));
+        [
+            _mm_cvtss_f32(sum),
+            _mm_cvtss_f32(_mm_shuffle_ps::<0b01_01_01_01>(sum, sum)),
+        ]
     }
 }
 
@@ -171,10 +216,10 @@ impl BoxTree {
     }
 
     /// Builds over `items` = (key point, payload), reordering them into leaf order.
-    /// `item_box(payload, outputs, j)` gives an item's box (the point itself for points,
-    /// the corners' box for triangles) and may store what the caller keeps per leaf
-    /// position at slot `j` of `outputs` (the BVH's triangle corners and boxes, gathered
-    /// while they are at hand). Keys must be finite; `outputs` has one slot per item. No
+    /// `leaf(items, outputs)` is called once per leaf with the leaf's items and output
+    /// slots: it returns the box of the items (the points themselves for points, the
+    /// corners' boxes for triangles) and may store what the caller keeps per leaf
+    /// position (the BVH's triangle corners and boxes, gathered while they are at hand). Keys must be finite; `outputs` has one slot per item. No
     /// allocation when the item count is unchanged.
     ///
     /// The node count of every subtree is known from its item count alone (median splits
@@ -190,7 +235,7 @@ impl BoxTree {
         items: &mut [(Vec3, u32)],
         outputs: O,
         leaf_size: usize,
-        item_box: &(impl Fn(u32, &mut O, usize) -> (Vec3, Vec3) + Sync),
+        leaf: &(impl Fn(&[(Vec3, u32)], O) -> (Vec3, Vec3) + Sync),
     ) {
         assert_eq!(items.len(), outputs.len(), "one output slot per item");
         let leaf_size = leaf_size.max(1);
@@ -206,7 +251,7 @@ impl BoxTree {
                 key_hi,
             },
             leaf_size,
-            item_box,
+            leaf,
             &mut self.nodes,
             0,
         );
@@ -223,33 +268,43 @@ impl BoxTree {
         if root_d2 > visitor.bound() {
             return;
         }
+        // Only farther children wait on the stack; the search goes on into the nearer
+        // child at once, without the store and reload of a stack round trip on the
+        // critical path of every step.
         let mut stack = [(Link::default(), 0.0f32); STACK_DEPTH];
-        stack[0] = (self.root, root_d2);
-        let mut depth = 1;
-        while depth > 0 {
-            depth -= 1;
-            let (link, d2) = stack[depth];
-            if d2 > visitor.bound() {
-                continue;
-            }
+        let mut depth = 0;
+        let mut link = self.root;
+        loop {
             if link.is_leaf() {
                 visitor.visit_leaf(link.items());
-                continue;
-            }
-            let node = &self.nodes[link.first as usize];
-            let [d0, d1] = node.distances_squared(q);
-            // Push the farther child first so the nearer is searched first and tightens
-            // the bound before the farther one is popped and re-checked.
-            let near = usize::from(d1 < d0);
-            let (near_d2, far_d2) = if near == 0 { (d0, d1) } else { (d1, d0) };
-            let bound = visitor.bound();
-            if far_d2 <= bound {
+            } else {
+                let node = &self.nodes[link.first as usize];
+                let [d0, d1] = node.distances_squared(q);
+                let near = usize::from(d1 < d0);
+                let (near_d2, far_d2) = if near == 0 { (d0, d1) } else { (d1, d0) };
+                let bound = visitor.bound();
+                // The slot is written whether or not the farther child is in reach, and
+                // only the depth depends on the test: that is a coin flip the branch
+                // predictor loses half the time, and a store costs less. The stack has
+                // room: one entry per level at most (see `STACK_DEPTH`).
                 stack[depth] = (node.child[1 - near], far_d2);
-                depth += 1;
+                depth += usize::from(far_d2 <= bound);
+                if near_d2 <= bound {
+                    link = node.child[near];
+                    continue;
+                }
             }
-            if near_d2 <= bound {
-                stack[depth] = (node.child[near], near_d2);
-                depth += 1;
+            // Next waiting child still in reach (the bound may have shrunk meanwhile).
+            loop {
+                if depth == 0 {
+                    return;
+                }
+                depth -= 1;
+                let (waiting, d2) = stack[depth];
+                if d2 <= visitor.bound() {
+                    link = waiting;
+                    break;
+                }
             }
         }
     }
@@ -287,25 +342,19 @@ struct Range<'a, O> {
 fn build_range<O: LeafOutputs>(
     range: Range<'_, O>,
     leaf_size: usize,
-    item_box: &(impl Fn(u32, &mut O, usize) -> (Vec3, Vec3) + Sync),
+    leaf: &(impl Fn(&[(Vec3, u32)], O) -> (Vec3, Vec3) + Sync),
     nodes: &mut [Node],
     base: usize,
 ) -> (Link, Vec3, Vec3) {
     let Range {
         items,
-        mut outputs,
+        outputs,
         offset,
         key_lo,
         key_hi,
     } = range;
     if items.len() <= leaf_size {
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
-        for (j, &(_, payload)) in items.iter().enumerate() {
-            let (l, h) = item_box(payload, &mut outputs, j);
-            lo = smaller3(lo, l);
-            hi = larger3(hi, h);
-        }
+        let (lo, hi) = leaf(items, outputs);
         let link = Link {
             first: offset as u32,
             count: items.len() as u32,
@@ -337,8 +386,8 @@ fn build_range<O: LeafOutputs>(
         key_lo: right_lo,
         key_hi: right_key_hi,
     };
-    let build_left = move || build_range(left, leaf_size, item_box, left_slice, left_base);
-    let build_right = move || build_range(right, leaf_size, item_box, right_slice, right_base);
+    let build_left = move || build_range(left, leaf_size, leaf, left_slice, left_base);
+    let build_right = move || build_range(right, leaf_size, leaf, right_slice, right_base);
     let ((left, left_lo, left_hi), (right, right_lo, right_hi)) = if mid >= PARALLEL_ITEMS {
         rayon::join(build_left, build_right)
     } else {
@@ -385,8 +434,40 @@ pub(crate) fn morton_order(queries: &[Vec3], lo: Vec3, hi: Vec3) -> Vec<u32> {
             (u64::from(code) << 32) | i as u64
         })
         .collect();
-    keys.par_sort_unstable();
+    radix_sort_by_code(&mut keys);
     keys.into_iter().map(|key| key as u32).collect()
+}
+
+/// Sorts `(code << 32) | index` keys by their 30-bit code, stably (so ties stay in index
+/// order): three counting passes of 10 bits, a tenth of the work of a comparison sort,
+/// which at a few hundred instructions per query was a fifth of a k-NN batch.
+fn radix_sort_by_code(keys: &mut Vec<u64>) {
+    const BITS: u32 = 10;
+    const BUCKETS: usize = 1 << BITS;
+    let digit = |key: u64, pass: u32| ((key >> (32 + BITS * pass)) as usize) & (BUCKETS - 1);
+    let mut counts = vec![[0u32; BUCKETS]; 3];
+    for &key in keys.iter() {
+        for (pass, count) in counts.iter_mut().enumerate() {
+            count[digit(key, pass as u32)] += 1;
+        }
+    }
+    let mut from = std::mem::take(keys);
+    let mut to = vec![0u64; from.len()];
+    for (pass, count) in counts.iter_mut().enumerate() {
+        let mut start = 0u32;
+        for slot in count.iter_mut() {
+            let n = *slot;
+            *slot = start;
+            start += n;
+        }
+        for &key in &from {
+            let slot = &mut count[digit(key, pass as u32)];
+            to[*slot as usize] = key;
+            *slot += 1;
+        }
+        std::mem::swap(&mut from, &mut to);
+    }
+    *keys = from;
 }
 
 /// The low 10 bits of `x` moved to bits 0, 3, 6, ..., 27.
@@ -464,7 +545,7 @@ fn longest3(lo: Vec3, hi: Vec3) -> usize {
 ///
 /// This pass runs over every item at every level of the build; the compiler does not
 /// vectorise it by itself (7x the instructions), hence the SSE version on x86-64.
-fn key_bounds(items: &[(Vec3, u32)]) -> (Vec3, Vec3) {
+pub(crate) fn key_bounds(items: &[(Vec3, u32)]) -> (Vec3, Vec3) {
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: SSE is part of the x86-64 baseline, so every x86-64 CPU has the one
@@ -544,41 +625,99 @@ mod tests {
         }
     }
 
+    /// Every item in exactly one leaf, every key inside its subtree's box, leaf payloads
+    /// a permutation of the input, nodes in pre-order.
+    fn check_tree(mut items: Vec<(Vec3, u32)>, leaf_size: usize) {
+        let n = items.len();
+        let mut outputs = vec![(); n];
+        let mut tree = BoxTree::empty();
+        tree.rebuild(&mut items, &mut outputs[..], leaf_size, &|leaf, _| {
+            key_bounds(leaf)
+        });
+        let mut payloads: Vec<u32> = items.iter().map(|&(_, i)| i).collect();
+        payloads.sort_unstable();
+        assert!(payloads.iter().enumerate().all(|(i, &p)| p == i as u32));
+        let mut seen = vec![0u32; n];
+        let inside = |p: Vec3, lo: Vec3, hi: Vec3| (0..3).all(|a| lo[a] <= p[a] && p[a] <= hi[a]);
+        let mut stack = vec![(tree.root, tree.root_lo, tree.root_hi)];
+        while let Some((link, lo, hi)) = stack.pop() {
+            if link.is_leaf() {
+                assert!(link.count as usize <= leaf_size);
+                for i in link.items() {
+                    seen[i] += 1;
+                    assert!(inside(items[i].0, lo, hi));
+                }
+            } else {
+                let node = tree.nodes[link.first as usize];
+                for c in 0..2 {
+                    if !node.child[c].is_leaf() {
+                        assert!(node.child[c].first > link.first, "pre-order");
+                    }
+                    // Children's boxes lie in the parent's box.
+                    assert!(inside(node.lo(c), lo, hi) && inside(node.hi(c), lo, hi));
+                    stack.push((node.child[c], node.lo(c), node.hi(c)));
+                }
+            }
+        }
+        assert!(seen.iter().all(|&k| k == 1));
+    }
+
     #[test]
     fn parallel_and_serial_layouts_cover_every_item_once() {
-        let mut items: Vec<(Vec3, u32)> = (0..10_000u32)
+        let spread: Vec<(Vec3, u32)> = (0..10_000u32)
             .map(|i| {
                 let f = i as f32;
                 ([(f * 0.37).sin(), (f * 0.11).cos(), (f * 0.05).sin()], i)
             })
             .collect();
-        let keys: Vec<Vec3> = items.iter().map(|(p, _)| *p).collect();
-        let mut outputs = vec![(); items.len()];
-        let mut tree = BoxTree::empty();
-        tree.rebuild(&mut items, &mut outputs[..], 8, &|i, _, _| {
-            (keys[i as usize], keys[i as usize])
-        });
-        let mut seen = vec![0u32; items.len()];
-        let mut stack = vec![tree.root];
-        while let Some(link) = stack.pop() {
-            if link.is_leaf() {
-                link.items().for_each(|i| seen[i] += 1);
-            } else {
-                let node = tree.nodes[link.first as usize];
-                for c in 0..2 {
-                    for i in node.child[c]
-                        .is_leaf()
-                        .then(|| node.child[c].items())
-                        .into_iter()
-                        .flatten()
-                    {
-                        let p = items[i].0;
-                        assert!((0..3).all(|a| node.lo(c)[a] <= p[a] && p[a] <= node.hi(c)[a]));
-                    }
-                    stack.push(node.child[c]);
-                }
-            }
+        // Many equal keys along every axis: the median splits ties.
+        let duplicates: Vec<(Vec3, u32)> = (0..9_000u32)
+            .map(|i| ([(i % 3) as f32, (i % 5) as f32, 0.0], i))
+            .collect();
+        for leaf_size in [1, 8, 16] {
+            check_tree(spread.clone(), leaf_size);
+            check_tree(duplicates.clone(), leaf_size);
+            check_tree(vec![([1.0; 3], 0)], leaf_size);
         }
-        assert!(seen.iter().all(|&n| n == 1));
+    }
+
+    #[test]
+    fn node_distances_equal_box_distances() {
+        let lo = [[-1.0, 0.5, 2.0], [0.25, -3.0, 1.0]];
+        let hi = [[0.0, 1.5, 2.5], [4.0, -2.0, 1.0]];
+        let node = Node::new(lo, hi, [Link::default(); 2]);
+        for q in [
+            [0.0; 3],
+            [-2.0, 7.0, 1.5],
+            [3.0, -2.5, 1.0],
+            [0.1, 0.2, 0.3],
+        ] {
+            let want = [0, 1].map(|c| box_distance_squared(lo[c], hi[c], q));
+            assert_eq!(node.distances_squared(q), want);
+        }
+    }
+
+    #[test]
+    fn morton_order_is_a_stable_permutation_by_code() {
+        let mut queries: Vec<Vec3> = (0..5000)
+            .map(|i| {
+                let f = i as f32;
+                [(f * 0.7).sin(), (f * 0.3).cos(), (f * 0.9).sin()]
+            })
+            .collect();
+        queries.extend([[f32::NAN, 0.0, 0.0], [f32::INFINITY; 3], [0.0; 3], [0.0; 3]]);
+        let order = morton_order(&queries, [-1.0; 3], [1.0; 3]);
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        assert!(sorted.iter().enumerate().all(|(i, &j)| j == i as u32));
+        let code = |q: Vec3| {
+            let cell = [0, 1, 2].map(|a| spread_bits(((q[a] + 1.0) * 511.5) as u32));
+            (cell[0] << 2) | (cell[1] << 1) | cell[2]
+        };
+        for pair in order.windows(2) {
+            let (a, b) = (pair[0] as usize, pair[1] as usize);
+            let (ca, cb) = (code(queries[a]), code(queries[b]));
+            assert!(ca < cb || (ca == cb && a < b), "{a} {b}");
+        }
     }
 }
