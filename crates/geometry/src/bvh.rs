@@ -122,7 +122,7 @@ pub struct RayHit {
 /// need.
 ///
 /// Invariant: `corners[i]` are the corner positions of mesh triangle `items[i].1` (leaf
-/// order), which the tree's item ranges index, and `positions_of_ids` inverts that;
+/// order), which the tree's item ranges index;
 /// `topology` matches the mesh. What only some queries need (winding-number dipoles,
 /// vertex pseudo-normals, sheet values) is computed on first use, so the build itself
 /// stays a few linear passes.
@@ -137,11 +137,12 @@ pub struct Bvh {
     /// padding entries, so a leaf at the end can be read in whole lanes.
     box_lo: [Vec<f32>; 3],
     box_hi: [Vec<f32>; 3],
-    /// Leaf position of each mesh triangle (inverse of `items[i].1`).
-    positions_of_ids: Vec<u32>,
     winding: OnceLock<winding::WindingData>,
     topology: Arc<MeshTopology>,
-    sign: sign::SignData,
+    /// What the sign needs beyond the tree, made on first use: most poses of a
+    /// renderer never ask for a sign, and the build is the per-pose cost.
+    sign: OnceLock<sign::SignData>,
+    vertex_count: usize,
     /// Bound on the rounding error of a closest-point distance, metres (see `inflate`).
     slack: f32,
 }
@@ -169,9 +170,9 @@ impl Bvh {
             corners: Vec::new(),
             box_lo: Default::default(),
             box_hi: Default::default(),
-            positions_of_ids: Vec::new(),
             winding: OnceLock::new(),
-            sign: sign::SignData::new(0, 0),
+            sign: OnceLock::new(),
+            vertex_count: 0,
             topology,
             slack: 0.0,
         };
@@ -244,10 +245,6 @@ impl Bvh {
                 }
                 (leaf_lo, leaf_hi)
             });
-        self.positions_of_ids.resize(self.items.len(), 0);
-        for (position, &(_, t)) in self.items.iter().enumerate() {
-            self.positions_of_ids[t as usize] = position as u32;
-        }
         // Closest points are a few operations on coordinates, each off by at most an ulp
         // of the largest coordinate; 64 ulps is far more than they can add up to.
         let magnitude = self
@@ -258,7 +255,8 @@ impl Bvh {
             .fold(0.0f32, |m, c| m.max(c.abs()));
         self.slack = 64.0 * f32::EPSILON * magnitude;
         self.winding = OnceLock::new();
-        self.sign = sign::SignData::new(mesh.positions.len(), self.items.len());
+        self.sign = OnceLock::new();
+        self.vertex_count = mesh.positions.len();
         Ok(())
     }
 

@@ -245,6 +245,10 @@ impl KdTree {
             .zip(sorted_index.par_chunks_mut(QUERY_CHUNK * k))
             .zip(sorted_distance.par_chunks_mut(QUERY_CHUNK * k))
             .for_each(|((chunk, index), distance)| {
+                if k == 1 {
+                    self.nearest_rows(queries, chunk, bound, index, distance);
+                    return;
+                }
                 for (row, &q) in chunk.iter().enumerate() {
                     let q = queries[q as usize];
                     let (done, rest) = index.split_at_mut(row * k);
@@ -265,6 +269,60 @@ impl KdTree {
                 .copy_from_slice(&sorted_distance[row * k..(row + 1) * k]);
         }
         Ok(())
+    }
+
+    /// The nearest neighbours of `queries[rows[i]]` into `index[i]`, `distance[i]`, two
+    /// queries at a time (see `BoxTree::nearest_first_pair`), each bounded by the answers
+    /// of the two queries before it as in `knn_batch_into`.
+    fn nearest_rows(
+        &self,
+        queries: &[Vec3],
+        rows: &[u32],
+        bound: f32,
+        index: &mut [u32],
+        distance: &mut [f32],
+    ) {
+        let mut previous = [FAR_INDEX; 2];
+        for ((rows, index), distance) in rows
+            .chunks(2)
+            .zip(index.chunks_mut(2))
+            .zip(distance.chunks_mut(2))
+        {
+            let q = [
+                queries[rows[0] as usize],
+                queries[rows[rows.len() - 1] as usize],
+            ];
+            let bounds = q.map(|q| {
+                previous
+                    .iter()
+                    .map(|&i| self.bound_from(q, &[i], 1))
+                    .fold(bound, f32::min)
+            });
+            let mut found = bounds.map(|radius_squared| Nearest {
+                best: Neighbour::FAR,
+                radius_squared,
+            });
+            let [first, second] = &mut found;
+            let mut scans = [first, second].map(|collector| LeafScan {
+                q: [0.0; 3],
+                tree: self,
+                collector,
+            });
+            for (scan, &q) in scans.iter_mut().zip(&q) {
+                scan.q = q;
+                // A query that is not finite is far: its search visits nothing.
+                if !is_finite(q) {
+                    scan.collector.radius_squared = -1.0;
+                }
+            }
+            let [a, b] = &mut scans;
+            self.tree.nearest_first_pair(q, [a, b]);
+            for (j, (i, d)) in index.iter_mut().zip(distance.iter_mut()).enumerate() {
+                let best = found[j].best;
+                (*i, *d) = (best.index, best.distance_squared);
+            }
+            previous = [found[0].best.index, found[1].best.index];
+        }
     }
 
     /// Squared distance from `q` to the farthest of `previous` (another query's `k`

@@ -310,6 +310,81 @@ impl BoxTree {
     }
 }
 
+/// One search of [`BoxTree::nearest_first_pair`]: the same loop as
+/// [`BoxTree::nearest_first`], cut into steps.
+struct Walk {
+    stack: [(Link, f32); STACK_DEPTH],
+    depth: usize,
+    link: Link,
+    done: bool,
+}
+
+impl Walk {
+    #[inline]
+    fn start(tree: &BoxTree, q: Vec3, visitor: &impl NearestVisitor) -> Walk {
+        let root_d2 = box_distance_squared(tree.root_lo, tree.root_hi, q);
+        Walk {
+            stack: [(Link::default(), 0.0f32); STACK_DEPTH],
+            depth: 0,
+            link: tree.root,
+            done: root_d2 > visitor.bound(),
+        }
+    }
+
+    /// Visits the current leaf or opens the current node, then moves to the next link.
+    #[inline(always)]
+    fn step(&mut self, tree: &BoxTree, q: Vec3, visitor: &mut impl NearestVisitor) {
+        if self.link.is_leaf() {
+            visitor.visit_leaf(self.link.items());
+        } else {
+            let node = &tree.nodes[self.link.first as usize];
+            let [d0, d1] = node.distances_squared(q);
+            let near = usize::from(d1 < d0);
+            let (near_d2, far_d2) = if near == 0 { (d0, d1) } else { (d1, d0) };
+            let bound = visitor.bound();
+            self.stack[self.depth] = (node.child[1 - near], far_d2);
+            self.depth += usize::from(far_d2 <= bound);
+            if near_d2 <= bound {
+                self.link = node.child[near];
+                return;
+            }
+        }
+        loop {
+            if self.depth == 0 {
+                self.done = true;
+                return;
+            }
+            self.depth -= 1;
+            let (waiting, d2) = self.stack[self.depth];
+            if d2 <= visitor.bound() {
+                self.link = waiting;
+                return;
+            }
+        }
+    }
+}
+
+impl BoxTree {
+    /// Two independent [`BoxTree::nearest_first`] searches, stepped in turns. A search
+    /// step mostly waits on its node load and box arithmetic; two interleaved searches
+    /// give the core independent work to overlap. The visits, and so the results, are
+    /// those of the two searches run one after the other.
+    #[inline]
+    pub fn nearest_first_pair<V: NearestVisitor>(&self, q: [Vec3; 2], visitors: [&mut V; 2]) {
+        let [first, second] = visitors;
+        let mut a = Walk::start(self, q[0], first);
+        let mut b = Walk::start(self, q[1], second);
+        while !(a.done && b.done) {
+            if !a.done {
+                a.step(self, q[0], first);
+            }
+            if !b.done {
+                b.step(self, q[1], second);
+            }
+        }
+    }
+}
+
 /// What a build stores per leaf position, split like the items for parallel halves.
 pub(crate) trait LeafOutputs: Send + Sized {
     fn len(&self) -> usize;

@@ -109,22 +109,30 @@ const SHEET_SUSPECT: i32 = i32::MIN + 1;
 /// badly approximated neighbourhood.
 const HALF_INTEGER_TOLERANCE: f32 = 0.25;
 
-/// Per-pose data of the sign, filled on first use.
+/// Per-pose data of the sign, made on the first signed query and filled as queries need.
 ///
-/// Invariant: `vertex_normals[v]`, once set, is the angle-weighted sum of the unit face
-/// normals around `v` (not normalised: only its direction is used); `sheets[t]` is
-/// `SHEET_UNKNOWN`, `SHEET_SUSPECT` or the winding number just outside triangle `t`.
+/// Invariant: `positions_of_ids[t]` is the leaf position of mesh triangle `t` (the
+/// inverse of the BVH's `items[i].1`); `vertex_normals[v]`, once set, is the
+/// angle-weighted sum of the unit face normals around `v` (not normalised: only its
+/// direction is used); `sheets[t]` is `SHEET_UNKNOWN`, `SHEET_SUSPECT` or the winding
+/// number just outside triangle `t`.
 #[derive(Debug)]
 pub(super) struct SignData {
+    positions_of_ids: Vec<u32>,
     vertex_normals: Vec<OnceLock<Vec3>>,
     sheets: Vec<AtomicI32>,
 }
 
 impl SignData {
-    pub(super) fn new(vertex_count: usize, triangle_count: usize) -> SignData {
+    fn new(bvh: &Bvh) -> SignData {
+        let mut positions_of_ids = vec![0; bvh.items.len()];
+        for (position, &(_, t)) in bvh.items.iter().enumerate() {
+            positions_of_ids[t as usize] = position as u32;
+        }
         SignData {
-            vertex_normals: (0..vertex_count).map(|_| OnceLock::new()).collect(),
-            sheets: (0..triangle_count)
+            positions_of_ids,
+            vertex_normals: (0..bvh.vertex_count).map(|_| OnceLock::new()).collect(),
+            sheets: (0..bvh.items.len())
                 .map(|_| AtomicI32::new(SHEET_UNKNOWN))
                 .collect(),
         }
@@ -239,6 +247,10 @@ impl Bvh {
         (signed, Some(closest))
     }
 
+    fn sign_data(&self) -> &SignData {
+        self.sign.get_or_init(|| SignData::new(self))
+    }
+
     /// Dot product of (query - closest point) with the pseudo-normal of the closest
     /// feature: positive on the outer side of the local sheet.
     fn pseudo_normal_side(&self, q: Vec3, closest: &ClosestPoint) -> f32 {
@@ -254,7 +266,7 @@ impl Bvh {
             }
             Feature::Vertex(corner) => {
                 let v = self.topology.triangle(t)[corner as usize];
-                *self.sign.vertex_normals[v as usize].get_or_init(|| self.vertex_normal(v))
+                *self.sign_data().vertex_normals[v as usize].get_or_init(|| self.vertex_normal(v))
             }
         };
         vec3::dot(vec3::sub(q, closest.point), normal)
@@ -262,7 +274,7 @@ impl Bvh {
 
     /// Corners of mesh triangle `t`.
     fn corners_of(&self, t: u32) -> [Vec3; 3] {
-        self.corners[self.positions_of_ids[t as usize] as usize]
+        self.corners[self.sign_data().positions_of_ids[t as usize] as usize]
     }
 
     /// Unit normal of mesh triangle `t` (counter-clockwise corners face it).
@@ -328,7 +340,7 @@ impl Bvh {
     /// it on first use. Concurrent first uses compute the same value, so the race is
     /// harmless and results never depend on thread timing.
     fn sheet(&self, t: u32) -> Option<i32> {
-        let cell = &self.sign.sheets[t as usize];
+        let cell = &self.sign_data().sheets[t as usize];
         let mut state = cell.load(Ordering::Relaxed);
         if state == SHEET_UNKNOWN {
             state = self.compute_sheet(t);
@@ -341,7 +353,7 @@ impl Bvh {
         if (0..3).any(|e| self.topology.opposite(t, e) == NO_TRIANGLE) {
             return SHEET_SUSPECT;
         }
-        let position = self.positions_of_ids[t as usize] as usize;
+        let position = self.sign_data().positions_of_ids[t as usize] as usize;
         let own = self.corners[position];
         if self.crosses_another_triangle(t, position) {
             return SHEET_SUSPECT;
@@ -350,7 +362,7 @@ impl Bvh {
         // outer sides, so a neighbour's value saves the winding number.
         for e in 0..3 {
             let neighbour = self.topology.opposite(t, e);
-            let known = self.sign.sheets[neighbour as usize].load(Ordering::Relaxed);
+            let known = self.sign_data().sheets[neighbour as usize].load(Ordering::Relaxed);
             if known != SHEET_UNKNOWN && known != SHEET_SUSPECT {
                 return known;
             }
