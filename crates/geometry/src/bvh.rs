@@ -304,13 +304,7 @@ impl Bvh {
         }
         let (position, found) = self.closest_in_tree(query, max_distance * max_distance, *warm)?;
         *warm = Some(position);
-        Some(ClosestPoint {
-            triangle: self.id(position),
-            feature: found.feature,
-            barycentric: found.barycentric,
-            point: found.point,
-            distance_squared: found.distance_squared,
-        })
+        Some(self.closest_point_at(position, found))
     }
 
     /// Closest points of many queries in parallel; `max_distance` as in
@@ -322,21 +316,21 @@ impl Bvh {
     ) -> Result<Vec<Option<ClosestPoint>>, GeometryError> {
         let bound = validate_bound(max_distance, "closest-point")?;
         let mut out = vec![None; queries.len()];
-        self.map_coherent(queries, &mut out, |q, warm| {
-            self.closest_point_from(q, bound, warm)
-        });
+        self.map_coherent(queries, &mut out, bound, |_, closest| closest);
         Ok(out)
     }
 
-    /// `out[i] = query(queries[i], warm)` for every query, in parallel chunks of queries
-    /// taken in Morton order, `warm` carrying the leaf position of the previous answer's
-    /// triangle within a chunk. Nearby queries have nearby answers, so the search of
-    /// each starts with a tight bound; results do not depend on the order.
+    /// `out[i] = finish(queries[i], closest point of queries[i] within max_distance)` for
+    /// every query, in parallel chunks of queries taken in Morton order. Within a chunk,
+    /// queries are searched two at a time (`BoxTree::nearest_first_pair`), each seeded
+    /// with the triangle found for the pair before: nearby queries have nearby answers,
+    /// so every search starts with a tight bound. Results do not depend on the order.
     fn map_coherent<T: Send + Sync + Copy>(
         &self,
         queries: &[Vec3],
         out: &mut [T],
-        query: impl Fn(Vec3, &mut Option<usize>) -> T + Sync,
+        max_distance: f32,
+        finish: impl Fn(Vec3, Option<ClosestPoint>) -> T + Sync,
     ) {
         debug_assert_eq!(queries.len(), out.len());
         let order = boxtree::morton_order(queries, self.tree.root_lo, self.tree.root_hi);
@@ -344,14 +338,74 @@ impl Bvh {
             .par_chunks(QUERY_CHUNK)
             .flat_map_iter(|chunk| {
                 let mut warm = None;
-                let query = &query;
-                chunk
-                    .iter()
-                    .map(move |&i| query(queries[i as usize], &mut warm))
+                let mut values = Vec::with_capacity(chunk.len());
+                for rows in chunk.chunks(2) {
+                    let q = [rows[0], rows[rows.len() - 1]].map(|i| queries[i as usize]);
+                    let found = self.closest_pair_from(q, max_distance, &mut warm);
+                    for (j, _) in rows.iter().enumerate() {
+                        values.push(finish(q[j], found[j]));
+                    }
+                }
+                values
             })
             .collect();
         for (&i, value) in order.iter().zip(sorted) {
             out[i as usize] = value;
+        }
+    }
+
+    /// [`Bvh::closest_point_from`] for two queries searched in turns; `warm` becomes the
+    /// last answer found.
+    fn closest_pair_from(
+        &self,
+        q: [Vec3; 2],
+        max_distance: f32,
+        warm: &mut Option<usize>,
+    ) -> [Option<ClosestPoint>; 2] {
+        let finite = q.map(|q| q.iter().all(|c| c.is_finite()));
+        let mut visitors = [0, 1].map(|j| {
+            let mut visitor = self.closest_visitor(q[j], max_distance * max_distance);
+            if finite[j] {
+                if let Some(position) = *warm {
+                    visitor.offer(position, closest_on_triangle(q[j], self.corners[position]));
+                }
+            } else {
+                // Nothing is within a negative bound: the search visits nothing.
+                (visitor.max_squared, visitor.screen) = (-1.0, -1.0);
+            }
+            visitor
+        });
+        let [first, second] = &mut visitors;
+        self.tree.nearest_first_pair(q, [first, second]);
+        let found = visitors.map(|v| v.best);
+        for (position, _) in found.iter().flatten() {
+            *warm = Some(*position);
+        }
+        found.map(|found| found.map(|(position, c)| self.closest_point_at(position, c)))
+    }
+
+    fn closest_point_at(&self, position: usize, found: TriangleClosest) -> ClosestPoint {
+        ClosestPoint {
+            triangle: self.id(position),
+            feature: found.feature,
+            barycentric: found.barycentric,
+            point: found.point,
+            distance_squared: found.distance_squared,
+        }
+    }
+
+    fn closest_visitor(&self, q: Vec3, bound_squared: f32) -> ClosestTriangle<'_> {
+        ClosestTriangle {
+            q,
+            corners: &self.corners,
+            items: &self.items,
+            box_lo: &self.box_lo,
+            box_hi: &self.box_hi,
+            max_squared: bound_squared,
+            best: None,
+            best_id: u32::MAX,
+            screen: inflate(bound_squared, self.slack),
+            slack: self.slack,
         }
     }
 
@@ -363,18 +417,7 @@ impl Bvh {
         bound_squared: f32,
         warm: Option<usize>,
     ) -> Option<(usize, TriangleClosest)> {
-        let mut visitor = ClosestTriangle {
-            q,
-            corners: &self.corners,
-            items: &self.items,
-            box_lo: &self.box_lo,
-            box_hi: &self.box_hi,
-            max_squared: bound_squared,
-            best: None,
-            best_id: u32::MAX,
-            screen: inflate(bound_squared, self.slack),
-            slack: self.slack,
-        };
+        let mut visitor = self.closest_visitor(q, bound_squared);
         if let Some(position) = warm {
             visitor.offer(position, closest_on_triangle(q, self.corners[position]));
         }

@@ -180,8 +180,9 @@ impl Bvh {
                 out.len()
             )));
         }
-        self.map_coherent(queries, out, |q, warm| {
-            self.signed_and_closest(q, options, warm).0
+        let bound = options.max_distance.unwrap_or(f32::INFINITY);
+        self.map_coherent(queries, out, bound, |q, closest| {
+            self.signed_from(q, closest, options).0
         });
         Ok(())
     }
@@ -200,8 +201,9 @@ impl Bvh {
             closest: None,
         };
         let mut out = vec![empty; queries.len()];
-        self.map_coherent(queries, &mut out, |q, warm| {
-            let (signed_distance, closest) = self.signed_and_closest(q, options, warm);
+        let bound = options.max_distance.unwrap_or(f32::INFINITY);
+        self.map_coherent(queries, &mut out, bound, |q, closest| {
+            let (signed_distance, closest) = self.signed_from(q, closest, options);
             SignedClosestPoint {
                 signed_distance,
                 closest,
@@ -211,22 +213,34 @@ impl Bvh {
     }
 
     fn signed_distance_unchecked(&self, q: Vec3, options: &SignedDistanceOptions) -> f32 {
-        self.signed_and_closest(q, options, &mut None).0
+        self.signed_and_closest(q, options).0
     }
 
     /// Signed distance and the closest point behind it (`None` beyond the truncation
-    /// distance or for a non-finite query); `warm` as in `Bvh::closest_point_from`.
+    /// distance or for a non-finite query).
     fn signed_and_closest(
         &self,
         q: Vec3,
         options: &SignedDistanceOptions,
-        warm: &mut Option<usize>,
+    ) -> (f32, Option<ClosestPoint>) {
+        let bound = options.max_distance.unwrap_or(f32::INFINITY);
+        let closest = self.closest_point_within(q, bound);
+        self.signed_from(q, closest, options)
+    }
+
+    /// [`Bvh::signed_and_closest`] given the closest point within the truncation
+    /// distance.
+    fn signed_from(
+        &self,
+        q: Vec3,
+        closest: Option<ClosestPoint>,
+        options: &SignedDistanceOptions,
     ) -> (f32, Option<ClosestPoint>) {
         if !q.iter().all(|c| c.is_finite()) {
             return (f32::NAN, None);
         }
         let bound = options.max_distance.unwrap_or(f32::INFINITY);
-        let Some(closest) = self.closest_point_from(q, bound, warm) else {
+        let Some(closest) = closest else {
             // Farther than the truncation distance: no closest feature to judge by.
             let inside = self.fast_winding_number(q, options.beta, None) >= 0.5;
             return (if inside { -bound } else { bound }, None);
