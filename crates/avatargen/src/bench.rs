@@ -156,3 +156,98 @@ pub fn print_generator_table(rows: &[GeneratorBench]) {
         );
     }
 }
+
+/// Training throughput of one config: seconds per thousand images, amortised over the
+/// lazy R1 interval, and the process's peak resident memory.
+#[derive(Debug, Clone)]
+pub struct TrainingBench {
+    pub name: String,
+    pub batch_size: usize,
+    /// A step without R1 (median).
+    pub plain_step: Duration,
+    /// A step with the lazy R1 penalty.
+    pub r1_step: Duration,
+    pub sec_per_kimg: f64,
+    /// Peak resident set of the process (Linux `VmHWM`), bytes; None elsewhere.
+    pub peak_memory: Option<u64>,
+}
+
+/// Times `steps` training steps of `config` at `batch_size` on random images labelled
+/// with the walk pose and portrait cameras (content does not change the cost): a warm-up
+/// step, `steps` steps without R1 (median), and one with it.
+pub fn bench_training(
+    config: &Config,
+    batch_size: usize,
+    steps: usize,
+    device: Device,
+) -> Result<TrainingBench> {
+    let mut config = config.clone();
+    config.train.batch_size = batch_size;
+    let mut trainer = crate::train::Trainer::new(&config, 0, device)?;
+    let pose = crate::demo::load_asset_pose("walk")?;
+    let one_body = Tensor::from_slice(&pose.to_vector()).view([1, -1]);
+    let bodies = one_body.repeat([batch_size as i64, 1]);
+    let posed = PosedBodies::new(&trainer.context, &one_body.to_device(device))?;
+    let cameras: Vec<f32> = (0..batch_size)
+        .map(|i| portrait_camera(posed.bounds[0], 0.3 * i as f32).map(|c| c.to_label()))
+        .collect::<Result<Vec<_>>>()?
+        .concat();
+    let cameras = Tensor::from_slice(&cameras).view([batch_size as i64, 25]);
+    let r = config.generator.image_resolution as i64;
+    let images = Tensor::rand([batch_size as i64, 3, r, r], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+    let interval = config.loss.r1_interval.max(1) as u64;
+    let mut time_step = |step: u64| -> Result<Duration> {
+        // The step counter decides whether the lazy R1 runs; nothing else reads it here.
+        trainer.step = step;
+        let started = Instant::now();
+        trainer.train_step(&images, &cameras, &bodies)?;
+        Ok(started.elapsed())
+    };
+    // A warm-up step without R1 (allocator, oneDNN kernels), then the timed ones.
+    time_step(1)?;
+    let mut plain = Vec::new();
+    for i in 0..steps.max(1) {
+        plain.push(time_step(2 + (i as u64 % (interval - 1).max(1)))?);
+    }
+    let r1_step = time_step(interval)?;
+    let plain_step = median(plain);
+    let interval = interval as f64;
+    let per_step = (plain_step.as_secs_f64() * (interval - 1.0) + r1_step.as_secs_f64()) / interval;
+    Ok(TrainingBench {
+        name: config.name.clone(),
+        batch_size,
+        plain_step,
+        r1_step,
+        sec_per_kimg: per_step * 1000.0 / batch_size as f64,
+        peak_memory: peak_resident_memory(),
+    })
+}
+
+/// Peak resident memory of this process from `/proc/self/status` (Linux only).
+pub fn peak_resident_memory() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+pub fn print_training_table(rows: &[TrainingBench]) {
+    println!(
+        "{:<10} {:>6} {:>12} {:>12} {:>12} {:>10}",
+        "config", "batch", "step s", "R1 step s", "sec/kimg", "peak RSS"
+    );
+    for r in rows {
+        let memory = r.peak_memory.map_or("-".to_string(), |b| {
+            format!("{:.1} GiB", b as f64 / (1u64 << 30) as f64)
+        });
+        println!(
+            "{:<10} {:>6} {:>12.3} {:>12.3} {:>12.0} {:>10}",
+            r.name,
+            r.batch_size,
+            r.plain_step.as_secs_f64(),
+            r.r1_step.as_secs_f64(),
+            r.sec_per_kimg,
+            memory
+        );
+    }
+}

@@ -167,7 +167,7 @@ impl Generator {
         let planes = self.synthesis.forward(ws, noise);
         let size = planes.size();
         let c = self.config.generator.triplane_channels as i64;
-        planes.view([size[0], 3, c, size[2], size[3]])
+        planes.reshape([size[0], 3, c, size[2], size[3]])
     }
 
     pub fn forward(

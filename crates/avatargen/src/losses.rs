@@ -24,7 +24,11 @@ pub fn r1_penalty(real_logits: &Tensor, real_inputs: &[&Tensor]) -> Tensor {
     let batch = real_logits.size()[0];
     grads
         .iter()
-        .map(|g| g.square().view([batch, -1]).sum_dim_intlist(1, false, kind))
+        .map(|g| {
+            g.square()
+                .reshape([batch, -1])
+                .sum_dim_intlist(1, false, kind)
+        })
         .reduce(|a, b| a + b)
         .expect("at least one input")
         .mean(kind)

@@ -193,7 +193,9 @@ impl Trainer {
             d.forward(&crop_resize(image, heads, crop, d.config().resolution), c)
         };
 
-        // Generator.
+        // Generator. The discriminators' weights need no gradient here (StyleGAN2-ADA
+        // switches them off too): that spares a third of their backward pass.
+        self.discriminator_vs.freeze();
         let fake_logits =
             self.discriminator
                 .forward_dual(&out.image, &out.raw_rgb, &fake_condition);
@@ -228,9 +230,13 @@ impl Trainer {
             ("deformation", &deformation),
             ("prior", &prior),
         ];
-        guard_finite(&named)?;
-        crate::adam::zero_grad(&self.generator_vs);
-        generator_loss.backward();
+        let finite = guard_finite(&named);
+        if finite.is_ok() {
+            crate::adam::zero_grad(&self.generator_vs);
+            generator_loss.backward();
+        }
+        self.discriminator_vs.unfreeze();
+        finite?;
         self.adam_g.update(&self.generator_vs);
 
         // Discriminator.

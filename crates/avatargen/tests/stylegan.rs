@@ -753,3 +753,70 @@ fn bfloat16_blocks_track_the_float32_network() {
         assert!(cosine > 0.99, "{name}: gradient cosine {cosine}");
     }
 }
+
+/// leaky ReLU (slope 0.2) written out, the reference for the fused layers.
+fn lrelu_reference(x: &Tensor) -> Tensor {
+    x.relu() - (-x).relu() * 0.2
+}
+
+#[test]
+fn fused_layers_equal_the_unfused_formulas() {
+    // The layers fold the activation gain, the bias and the demodulation into the kernel
+    // and the convolution (act(g z) = g act(z)); the written-out formula is the reference.
+    tch::manual_seed(23);
+    let opts = (Kind::Float, Device::Cpu);
+    for batch in [1, 3] {
+        for up in [1, 2] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let cfg = ModulatedConvConfig {
+                up,
+                ..ModulatedConvConfig::new(4, 5, 8, 8 * up)
+            };
+            let layer = ModulatedConv2d::new(vs.root(), &cfg);
+            tch::no_grad(|| {
+                let _ = layer.bias.shallow_clone().copy_(&Tensor::randn([5], opts));
+            });
+            set_noise_strength(&vs, 0.7);
+            let x = Tensor::randn([batch, 4, 8, 8], opts);
+            let w = Tensor::randn([batch, 8], opts);
+            let got = layer.forward(&x, &w, NoiseMode::Const);
+            let styles = layer.affine.forward(&w);
+            let noise = layer.noise_const.as_ref().unwrap() * 0.7;
+            for s in 0..batch {
+                let kernel = &layer.weight * styles.get(s).reshape([1, 4, 1, 1]);
+                let norm = kernel
+                    .square()
+                    .sum_dim_intlist([1i64, 2, 3].as_slice(), true, Kind::Float)
+                    .sqrt();
+                let conv = conv2d_resample(&x.narrow(0, s, 1), &(kernel / norm), up, 1, 1);
+                let expected = lrelu_reference(&(conv + &noise + layer.bias.reshape([1, 5, 1, 1])))
+                    * std::f64::consts::SQRT_2;
+                let d = max_abs_diff(&got.narrow(0, s, 1), &expected);
+                assert!(d < 1e-4, "batch {batch} up {up} sample {s}: {d}");
+            }
+        }
+    }
+    // The plain equalized-lr convolution with its output gain folded in the same way.
+    for down in [1, 2] {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let conv = Conv2d::new(
+            vs.root(),
+            &Conv2dConfig {
+                activation: Activation::Lrelu,
+                down,
+                ..Conv2dConfig::new(3, 4, 3)
+            },
+        );
+        let bias = conv.bias.as_ref().unwrap();
+        tch::no_grad(|| {
+            let _ = bias.shallow_clone().copy_(&Tensor::randn([4], opts));
+        });
+        let x = Tensor::randn([2, 3, 8, 8], opts);
+        let got = conv.forward_gain(&x, 0.5);
+        let linear = conv2d_resample(&x, &(&conv.weight * conv.weight_gain()), 1, down, 1)
+            + bias.reshape([1, 4, 1, 1]);
+        let expected = lrelu_reference(&linear) * (std::f64::consts::SQRT_2 * 0.5);
+        let d = max_abs_diff(&got, &expected);
+        assert!(d < 1e-4, "down {down}: {d}");
+    }
+}

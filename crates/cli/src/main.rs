@@ -119,6 +119,17 @@ enum BenchWhat {
         #[arg(long)]
         full: bool,
     },
+    /// Seconds per thousand training images (R1 amortised) and peak memory.
+    Training {
+        /// `tiny`, `paper` or a config JSON.
+        #[arg(long, default_value = "paper")]
+        config: String,
+        #[arg(long, default_value_t = 1)]
+        batch: usize,
+        /// Timed steps after the first (which computes R1).
+        #[arg(long, default_value_t = 3)]
+        steps: usize,
+    },
     /// k-NN and signed-distance queries per second beside brute force with tch.
     Geometry {
         #[arg(long, default_value_t = 1_000_000)]
@@ -205,7 +216,21 @@ fn pose_or_a_pose(path: &Option<PathBuf>) -> Result<BodyPose> {
     }
 }
 
+/// libtorch backs large CPU tensors with transparent huge pages when this is set (read
+/// once, at the first allocation). Where the kernel only grants them on request
+/// (`madvise`, the usual default), every fresh multi-megabyte activation otherwise
+/// costs thousands of page faults: 2-2.5x on element-wise passes over 256² feature maps
+/// on the 2-core test machine. The user's own setting wins.
+fn enable_huge_pages_for_tensors() {
+    const VARIABLE: &str = "THP_MEM_ALLOC_ENABLE";
+    if std::env::var_os(VARIABLE).is_none() {
+        // Still single-threaded: nothing else reads the environment yet.
+        std::env::set_var(VARIABLE, "1");
+    }
+}
+
 fn main() -> Result<()> {
+    enable_huge_pages_for_tensors();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
@@ -269,6 +294,19 @@ fn main() -> Result<()> {
                 }
                 println!("generator, batch 1, on {device:?} (medians of {repeats}):");
                 avatargen::bench::print_generator_table(&rows);
+                Ok(())
+            }
+            BenchWhat::Training {
+                config,
+                batch,
+                steps,
+            } => {
+                let device = tch::Device::cuda_if_available();
+                let config = avatargen::config::Config::named(&config)?;
+                eprintln!("timing {} training steps of {} ...", steps + 1, config.name);
+                let row = avatargen::bench::bench_training(&config, batch, steps, device)?;
+                println!("training on {device:?}:");
+                avatargen::bench::print_training_table(&[row]);
                 Ok(())
             }
             BenchWhat::Geometry { points } => {

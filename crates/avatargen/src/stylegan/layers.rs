@@ -2,7 +2,7 @@
 //! and multiplied by their He constant at run time, so Adam's per-parameter step sizes
 //! move every layer at the same relative speed whatever its fan-in.
 
-use super::upfirdn::conv2d_resample;
+use super::upfirdn::conv2d_resample_bias;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Tensor};
 
@@ -28,15 +28,28 @@ impl Activation {
     /// `act(x) * default_gain * gain`.
     pub fn apply(self, x: &Tensor, gain: f64) -> Tensor {
         let g = self.default_gain() * gain;
-        let y = match self {
-            Activation::Linear => x.shallow_clone(),
-            // max(x, 0.2 x) is twice differentiable through autograd, which R1 needs.
-            Activation::Lrelu => x.maximum(&(x * LRELU_SLOPE)),
-        };
+        let y = self.apply_unscaled(x);
         if g == 1.0 {
             y
         } else {
             y * g
+        }
+    }
+
+    /// `act(x)` without any gain. Both activations are positively homogeneous,
+    /// act(g x) = g act(x) for g > 0, so callers fold the gain into the weights and bias
+    /// before the activation rather than spend a pass over the output on it.
+    pub fn apply_unscaled(self, x: &Tensor) -> Tensor {
+        match self {
+            Activation::Linear => x.shallow_clone(),
+            // One pass (PReLU with a fixed slope), and twice differentiable through
+            // autograd, which R1 needs.
+            Activation::Lrelu => {
+                let slope = Tensor::from_slice(&[LRELU_SLOPE as f32])
+                    .to_kind(x.kind())
+                    .to_device(x.device());
+                x.prelu(&slope)
+            }
         }
     }
 }
@@ -205,8 +218,11 @@ impl Conv2d {
     /// Forward with an extra output gain (the residual discriminator halves the
     /// variance of both branches with sqrt(0.5)).
     pub fn forward_gain(&self, x: &Tensor, gain: f64) -> Tensor {
-        let w = &self.weight * self.weight_gain;
-        let y = conv2d_resample(x, &w, self.up, self.down, 1);
-        bias_act(&y, self.bias.as_ref(), self.activation, gain)
+        // act(z) * g = act(g z): the output gain goes on the weight and bias.
+        let output_gain = self.activation.default_gain() * gain;
+        let w = &self.weight * (self.weight_gain * output_gain);
+        let bias = self.bias.as_ref().map(|b| b * output_gain);
+        let y = conv2d_resample_bias(x, &w, bias.as_ref(), self.up, self.down, 1);
+        self.activation.apply_unscaled(&y)
     }
 }

@@ -2,8 +2,8 @@
 //! the kernel per sample, and demodulation rescales each output channel back to unit
 //! variance, which replaces AdaIN without its droplet artefacts.
 
-use super::layers::{bias_act, Activation, FullyConnected, FullyConnectedConfig};
-use super::upfirdn::{cast, conv2d_resample};
+use super::layers::{Activation, FullyConnected, FullyConnectedConfig};
+use super::upfirdn::{cast, conv2d_resample_bias};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
@@ -57,10 +57,25 @@ pub fn modulated_conv2d(
     demodulate: bool,
     up: i64,
 ) -> Tensor {
+    modulated_conv2d_scaled(x, weight, styles, demodulate, up, 1.0, None)
+}
+
+/// `gain * modulated_conv2d(..) + bias`, with the gain and bias applied where they cost
+/// nothing: in the per-sample kernels and the convolution's own bias for one sample, in
+/// one fused multiply-add with the demodulation otherwise.
+pub fn modulated_conv2d_scaled(
+    x: &Tensor,
+    weight: &Tensor,
+    styles: &Tensor,
+    demodulate: bool,
+    up: i64,
+    gain: f64,
+    bias: Option<&Tensor>,
+) -> Tensor {
     if x.size()[0] == 1 {
-        modulated_conv2d_grouped(x, weight, styles, demodulate, up)
+        modulated_conv2d_grouped_scaled(x, weight, styles, demodulate, up, gain, bias)
     } else {
-        modulated_conv2d_batched(x, weight, styles, demodulate, up)
+        modulated_conv2d_batched_scaled(x, weight, styles, demodulate, up, gain, bias)
     }
 }
 
@@ -72,19 +87,34 @@ pub fn modulated_conv2d_grouped(
     demodulate: bool,
     up: i64,
 ) -> Tensor {
+    modulated_conv2d_grouped_scaled(x, weight, styles, demodulate, up, 1.0, None)
+}
+
+fn modulated_conv2d_grouped_scaled(
+    x: &Tensor,
+    weight: &Tensor,
+    styles: &Tensor,
+    demodulate: bool,
+    up: i64,
+    gain: f64,
+    bias: Option<&Tensor>,
+) -> Tensor {
     let (b, i, h, w, o, k) = check_shapes(x, weight, styles);
-    // One (B, O, I) scale carries modulation and demodulation, so the large
+    // One (B, O, I) scale carries modulation, demodulation and gain, so the large
     // (B, O, I, k, k) kernel tensor is written once.
-    let s = styles.reshape([b, 1, i]);
+    let s = styles.reshape([b, 1, i]) * gain;
     let scale = if demodulate {
         s * demod_coefficients(weight, styles).reshape([b, o, 1])
     } else {
         s.expand([b, o, i], false)
     };
     let wt = weight.unsqueeze(0) * scale.reshape([b, o, i, 1, 1]);
-    let y = conv2d_resample(
+    // The grouped convolution has B * O outputs: the bias repeats per sample.
+    let bias = bias.map(|bias| bias.repeat([b]));
+    let y = conv2d_resample_bias(
         &x.reshape([1, b * i, h, w]),
         &wt.reshape([b * o, i, k, k]),
+        bias.as_ref(),
         up,
         1,
         b,
@@ -104,21 +134,40 @@ pub fn modulated_conv2d_batched(
     demodulate: bool,
     up: i64,
 ) -> Tensor {
+    modulated_conv2d_batched_scaled(x, weight, styles, demodulate, up, 1.0, None)
+}
+
+fn modulated_conv2d_batched_scaled(
+    x: &Tensor,
+    weight: &Tensor,
+    styles: &Tensor,
+    demodulate: bool,
+    up: i64,
+    gain: f64,
+    bias: Option<&Tensor>,
+) -> Tensor {
     let (b, i, _, _, o, _) = check_shapes(x, weight, styles);
     let kind = x.kind();
-    let y = conv2d_resample(
+    let y = conv2d_resample_bias(
         &(x * cast(styles, kind).reshape([b, i, 1, 1])),
         weight,
+        None,
         up,
         1,
         1,
     );
-    if demodulate {
-        // The coefficients are computed in float32 (a sum of many squares) and only
-        // applied in the activations' kind.
-        y * cast(&demod_coefficients(weight, styles), kind).reshape([b, o, 1, 1])
+    // The coefficients are computed in float32 (a sum of many squares) and applied in
+    // the activations' kind, with the bias, in one pass.
+    let scale = if demodulate {
+        demod_coefficients(weight, styles) * gain
     } else {
-        y
+        Tensor::full([b, o], gain, (Kind::Float, x.device()))
+    };
+    let scale = cast(&scale, kind).reshape([b, o, 1, 1]);
+    match bias {
+        Some(bias) => cast(bias, kind).reshape([1, o, 1, 1]).addcmul(&y, &scale),
+        None if !demodulate && gain == 1.0 => y,
+        None => y * scale,
     }
 }
 
@@ -211,7 +260,12 @@ impl ModulatedConv2d {
     /// `x` (B, I, r, r), `w` (B, w_dim) -> (B, O, r * up, r * up).
     pub fn forward(&self, x: &Tensor, w: &Tensor, noise_mode: NoiseMode) -> Tensor {
         let styles = self.affine.forward(w);
-        let y = modulated_conv2d(x, &self.weight, &styles, true, self.up);
+        // act(z) * g = act(g z) (g > 0): the activation's gain is folded into the kernel
+        // scale, the bias and the noise, so the output is touched by the noise and the
+        // activation only.
+        let gain = self.activation.default_gain();
+        let bias = &self.bias * gain;
+        let y = modulated_conv2d_scaled(x, &self.weight, &styles, true, self.up, gain, Some(&bias));
         let (b, _, h, w) = y.size4().unwrap();
         let y = match (&self.noise_strength, &self.noise_const, noise_mode) {
             (Some(strength), _, NoiseMode::Random) => {
@@ -219,7 +273,7 @@ impl ModulatedConv2d {
                 // noise images do not depend on the precision.
                 let n = Tensor::randn([b, 1, h, w], (Kind::Float, y.device()));
                 let kind = y.kind();
-                y + cast(&(n * strength), kind)
+                y + cast(&(n * (strength * gain)), kind)
             }
             (Some(strength), Some(buf), NoiseMode::Const) => {
                 assert_eq!(
@@ -229,11 +283,11 @@ impl ModulatedConv2d {
                     self.resolution
                 );
                 let kind = y.kind();
-                y + cast(&(buf * strength), kind)
+                y + cast(&(buf * (strength * gain)), kind)
             }
             _ => y,
         };
-        bias_act(&y, Some(&self.bias), self.activation, 1.0)
+        self.activation.apply_unscaled(&y)
     }
 }
 
@@ -278,7 +332,6 @@ impl ToRgb {
     pub fn forward(&self, x: &Tensor, w: &Tensor) -> Tensor {
         // Without demodulation the He gain goes on the styles (cheaper than the weight).
         let styles = self.affine.forward(w) * self.weight_gain;
-        let y = modulated_conv2d(x, &self.weight, &styles, false, 1);
-        bias_act(&y, Some(&self.bias), Activation::Linear, 1.0)
+        modulated_conv2d_scaled(x, &self.weight, &styles, false, 1, 1.0, Some(&self.bias))
     }
 }

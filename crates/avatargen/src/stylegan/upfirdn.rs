@@ -63,6 +63,20 @@ pub fn normalised(taps: &[f64]) -> Vec<f64> {
 /// only matters for asymmetric filters. `gain` scales the 2-D result (each axis takes
 /// its square root).
 pub fn upfirdn2d(x: &Tensor, f: &[f64], up: i64, down: i64, pad: [i64; 4], gain: f64) -> Tensor {
+    upfirdn2d_bias(x, f, up, down, pad, gain, None)
+}
+
+/// [`upfirdn2d`] plus a per-channel `bias` (C,) added to the result, fused into the last
+/// filter pass instead of a pass of its own.
+pub fn upfirdn2d_bias(
+    x: &Tensor,
+    f: &[f64],
+    up: i64,
+    down: i64,
+    pad: [i64; 4],
+    gain: f64,
+    bias: Option<&Tensor>,
+) -> Tensor {
     assert!(up >= 1 && down >= 1, "upfirdn2d: up and down must be >= 1");
     assert!(!f.is_empty(), "upfirdn2d: empty filter");
     let (n, c, h, w) = x.size4().expect("upfirdn2d expects an NCHW tensor");
@@ -97,7 +111,8 @@ pub fn upfirdn2d(x: &Tensor, f: &[f64], up: i64, down: i64, pad: [i64; 4], gain:
         .expand([c, 1, k, 1], false)
         .contiguous();
     y = y.conv2d(&fx, None::<Tensor>, [1, down], [0, 0], [1, 1], c);
-    y.conv2d(&fy, None::<Tensor>, [down, 1], [0, 0], [1, 1], c)
+    let bias = bias.map(|b| cast(b, kind));
+    y.conv2d(&fy, bias.as_ref(), [down, 1], [0, 0], [1, 1], c)
 }
 
 /// Doubles the resolution with the normalised [1,3,3,1] filter (gain 4 restores the
@@ -125,6 +140,19 @@ pub fn downsample2d(x: &Tensor) -> Tensor {
 /// checkerboard a bare transposed convolution leaves. Downsampling filters first, then
 /// convolves with stride 2. 1x1 kernels resample on the cheaper side of the convolution.
 pub fn conv2d_resample(x: &Tensor, w: &Tensor, up: i64, down: i64, groups: i64) -> Tensor {
+    conv2d_resample_bias(x, w, None, up, down, groups)
+}
+
+/// [`conv2d_resample`] plus a per-output-channel `bias` (O,), added inside the last
+/// convolution or filter pass (the same result as adding it afterwards, one pass fewer).
+pub fn conv2d_resample_bias(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    up: i64,
+    down: i64,
+    groups: i64,
+) -> Tensor {
     assert!(
         up == 1 || down == 1,
         "conv2d_resample: up and down together are not used"
@@ -146,31 +174,26 @@ pub fn conv2d_resample(x: &Tensor, w: &Tensor, up: i64, down: i64, groups: i64) 
         p0 += (fw - down + 1) / 2;
         p1 += (fw - down) / 2;
     }
-    let conv = |x: &Tensor, stride: i64, pad: i64| {
-        x.conv2d(
-            w,
-            None::<Tensor>,
-            [stride, stride],
-            [pad, pad],
-            [1, 1],
-            groups,
-        )
+    let bias = bias.map(|b| cast(b, x.kind()));
+    let conv = |x: &Tensor, stride: i64, pad: i64, bias: Option<&Tensor>| {
+        x.conv2d(w, bias, [stride, stride], [pad, pad], [1, 1], groups)
     };
 
     if up == 1 && down == 1 {
-        return conv(x, 1, padding);
+        return conv(x, 1, padding, bias.as_ref());
     }
     if k == 1 && down > 1 {
         let x = upfirdn2d(x, &f, 1, down, [p0, p1, p0, p1], 1.0);
-        return conv(&x, 1, 0);
+        return conv(&x, 1, 0, bias.as_ref());
     }
     if k == 1 && up > 1 {
-        let x = conv(x, 1, 0);
-        return upfirdn2d(&x, &f, up, 1, [p0, p1, p0, p1], (up * up) as f64);
+        let x = conv(x, 1, 0, None);
+        let gain = (up * up) as f64;
+        return upfirdn2d_bias(&x, &f, up, 1, [p0, p1, p0, p1], gain, bias.as_ref());
     }
     if down > 1 {
         let x = upfirdn2d(x, &f, 1, 1, [p0, p1, p0, p1], 1.0);
-        return conv(&x, down, 0);
+        return conv(&x, down, 0, bias.as_ref());
     }
     // Transposed convolution takes (I, O/groups, k, k) per group.
     let wt = if groups == 1 {
@@ -192,13 +215,14 @@ pub fn conv2d_resample(x: &Tensor, w: &Tensor, up: i64, down: i64, groups: i64) 
         groups,
         [1, 1],
     );
-    upfirdn2d(
+    upfirdn2d_bias(
         &x,
         &f,
         1,
         1,
         [p0 + pt, p1 + pt, p0 + pt, p1 + pt],
         (up * up) as f64,
+        bias.as_ref(),
     )
 }
 
