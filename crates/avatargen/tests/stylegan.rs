@@ -774,7 +774,7 @@ fn fused_layers_equal_the_unfused_formulas() {
             };
             let layer = ModulatedConv2d::new(vs.root(), &cfg);
             tch::no_grad(|| {
-                let _ = layer.bias.shallow_clone().copy_(&Tensor::randn([5], opts));
+                layer.bias.shallow_clone().copy_(&Tensor::randn([5], opts));
             });
             set_noise_strength(&vs, 0.7);
             let x = Tensor::randn([batch, 4, 8, 8], opts);
@@ -809,7 +809,7 @@ fn fused_layers_equal_the_unfused_formulas() {
         );
         let bias = conv.bias.as_ref().unwrap();
         tch::no_grad(|| {
-            let _ = bias.shallow_clone().copy_(&Tensor::randn([4], opts));
+            bias.shallow_clone().copy_(&Tensor::randn([4], opts));
         });
         let x = Tensor::randn([2, 3, 8, 8], opts);
         let got = conv.forward_gain(&x, 0.5);
