@@ -40,6 +40,15 @@ pub fn all_float32(config: &Config) -> Config {
     c
 }
 
+/// `config` without culling: every sample goes through the networks (the exact twin the
+/// renderer tests compare the culled renderer against), to show what culling saves.
+pub fn without_culling(config: &Config) -> Config {
+    let mut c = config.clone();
+    c.name = format!("{} exact", c.name);
+    c.generator.cull_empty_samples = false;
+    c
+}
+
 fn median(mut v: Vec<Duration>) -> Duration {
     v.sort();
     v[v.len() / 2]
@@ -120,7 +129,7 @@ pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Resul
 
 pub fn print_generator_table(rows: &[GeneratorBench]) {
     println!(
-        "{:<14} {:>9} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>6}",
+        "{:<16} {:>9} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>6}",
         "config",
         "fwd s",
         "fwd+bwd s",
@@ -139,7 +148,7 @@ pub fn print_generator_table(rows: &[GeneratorBench]) {
         let s = &r.stages;
         let ms = |d: Duration| format!("{:.0}ms", d.as_secs_f64() * 1e3);
         println!(
-            "{:<14} {:>9.3} {:>9.3} {:>9.3} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>5.1}%",
+            "{:<16} {:>9.3} {:>9.3} {:>9.3} | {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>5.1}%",
             r.name,
             r.forward.as_secs_f64(),
             r.forward_backward.as_secs_f64(),

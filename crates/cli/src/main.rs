@@ -282,6 +282,7 @@ fn main() -> Result<()> {
                 let mut configs = vec![
                     avatargen::config::Config::tiny(),
                     avatargen::bench::all_float32(&paper_at_128),
+                    avatargen::bench::without_culling(&paper_at_128),
                     paper_at_128,
                 ];
                 if full {
