@@ -13,7 +13,19 @@
 //! on first use.
 //!
 //! All batched queries split their input into fixed chunks over the rayon pool and give
-//! the same answers as one-by-one queries.
+//! the same answers as one-by-one queries. Batched closest points and signed distances
+//! take the queries in Morton order, search two at a time (their latency chains
+//! overlap) and start each search from the triangle found for the previous pair, which
+//! for nearby queries is a tight bound from the start; ties between equally close
+//! triangles go to the smallest mesh index, so neither order nor start can change an
+//! answer.
+//!
+//! Measured with `cargo bench -p avatargen-geometry` on the body-like test mesh (20 480
+//! triangles) on the project's 2-core machine while other builds kept about one core
+//! busy: a rebuild takes 1.0–1.5 ms and a fresh build 1.4–2.1 ms (before this layout,
+//! 1.4–2.2 and 2.0–2.3 ms); on one thread a rebuild takes 1.17 ms at best (1.43 before).
+//! The median selections are half of a build. Hybrid signed distances for points within
+//! 15 cm run at 0.72–0.95 M queries/s (0.39–0.67 before).
 //!
 //! Submodules: `boxtree` (the tree shared with the k-d tree), `triangle` (per-triangle
 //! primitives), `topology`, `winding` (fast winding numbers), `sign` (signed distance),
@@ -44,9 +56,11 @@ pub use triangle::{
 };
 pub use winding::DEFAULT_BETA;
 
-/// Largest number of triangles in a leaf. Leaf triangles are screened by their own boxes
-/// before the exact closest-point test, which makes bigger leaves cheap: 8 measured ~5%
-/// faster per query than 4 on the body-like mesh and saves a level of the build.
+/// Largest number of triangles in a leaf. Leaf triangles are screened by their own boxes,
+/// four at a time, before the exact closest-point test, which makes bigger leaves cheap:
+/// 16 (leaves of 10 on the body-like mesh) measured ~5% faster signed distances than 8
+/// and saves a level of the build (~10% of it); 24 saves another level but costs ~20%
+/// more instructions per query.
 pub const LEAF_TRIANGLES: usize = 16;
 
 /// Width of the leaf screen: four f32 lanes fill one SSE register.

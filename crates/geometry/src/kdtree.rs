@@ -6,7 +6,17 @@
 //! buckets of at most [`LEAF_SIZE`] points, one flat node array holding both children's
 //! bounding boxes in each node, no per-node allocation; [`KdTree::rebuild`] reuses the
 //! storage for the next pose, and ranges of 4096 points or more build their halves in
-//! parallel. Queries are depth-first, nearer box first, pruned by box distance.
+//! parallel. Queries are depth-first, nearer box first, pruned by box distance; a leaf's
+//! distances are computed four lanes at a time from per-axis arrays.
+//!
+//! Batched queries ([`KdTree::knn_batch_into`]) take the queries in Morton order and bound
+//! each search by the distance to the previous query's neighbours (k distinct points, so
+//! the farthest of them bounds the k-th distance; points at exactly the bound are still
+//! taken, so ties resolve as in a single query). For k = 1 two queries are searched in
+//! turns so that their latency chains overlap. On the body-like mesh (10 272 vertices,
+//! points within 15 cm) that took k = 1 from 1.8–3.0 to 2.5–3.0 M queries/s on the
+//! project's 2-core machine while other builds kept about one core busy, and from 2.0
+//! to 2.9 M/s at best on one thread.
 //!
 //! # Result order and ties
 //!
@@ -36,7 +46,8 @@ pub const FAR_INDEX: u32 = u32::MAX;
 /// Squared distance reported in slots that no neighbour within the radius fills.
 pub const FAR_DISTANCE: f32 = f32::INFINITY;
 /// Largest number of points in a leaf. Scanning a few more points is cheaper than
-/// visiting more nodes: 16 measured best (by ~5% over 8) for 10k body vertices, k = 1..4.
+/// visiting more nodes: 16 measured best (by ~5% over 8) for 10k body vertices, k = 1..4;
+/// 32 was no faster with the lane-wise leaf scan.
 pub const LEAF_SIZE: usize = 16;
 
 /// Queries handed to one rayon task: large enough to amortise task overhead, small

@@ -30,13 +30,15 @@
 //!   costs a crossing test per touched triangle and a winding number per patch: an
 //!   uncrossed triangle takes the value of an uncrossed edge neighbour already known (the
 //!   two face the same region), so most never evaluate one. On the body-like test mesh
-//!   that is a few tens of milliseconds of CPU per pose, against ~0.5 s for 200k queries.
+//!   that is a few tens of milliseconds of CPU per pose, against ~0.3 s for 200k queries.
 //!
 //! Measured on the body-like test mesh (points within 15 cm, 1M of them): the
 //! pseudo-normal sign is wrong for ~5% of the points (its ellipsoids overlap far more
 //! than a body's armpits), the hybrid and winding-number signs for none of 2000 checked
 //! against the exact winding number; the hybrid runs at the pseudo-normal's speed and
-//! about 2.5 times the winding number's, hence the default.
+//! about 5 times the winding number's (0.72–0.95 M, 0.63–0.73 M and 0.14–0.17 M
+//! queries/s of 50k points on the project's 2-core machine while other builds ran on
+//! it), hence the default.
 //!
 //! Points exactly on the surface (distance 0) may get either sign.
 
