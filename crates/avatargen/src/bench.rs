@@ -177,6 +177,9 @@ pub struct TrainingBench {
     /// A step with the lazy R1 penalty.
     pub r1_step: Duration,
     pub sec_per_kimg: f64,
+    /// The generator's and the discriminator's halves of a step without R1.
+    pub generator_half: Duration,
+    pub discriminator_half: Duration,
     /// Peak resident set of the process (Linux `VmHWM`), bytes; None elsewhere.
     pub peak_memory: Option<u64>,
 }
@@ -205,20 +208,26 @@ pub fn bench_training(
     let r = config.generator.image_resolution as i64;
     let images = Tensor::rand([batch_size as i64, 3, r, r], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
     let interval = config.loss.r1_interval.max(1) as u64;
-    let mut time_step = |step: u64| -> Result<Duration> {
+    let mut time_step = |step: u64| -> Result<(Duration, (f64, f64))> {
         // The step counter decides whether the lazy R1 runs; nothing else reads it here.
         trainer.step = step;
         let started = Instant::now();
-        trainer.train_step(&images, &cameras, &bodies)?;
-        Ok(started.elapsed())
+        let metrics = trainer.train_step(&images, &cameras, &bodies)?;
+        let split = (metrics.seconds_generator, metrics.seconds_discriminator);
+        Ok((started.elapsed(), split))
     };
     // A warm-up step without R1 (allocator, oneDNN kernels), then the timed ones.
     time_step(1)?;
     let mut plain = Vec::new();
+    let mut splits = Vec::new();
     for i in 0..steps.max(1) {
-        plain.push(time_step(2 + (i as u64 % (interval - 1).max(1)))?);
+        let (elapsed, split) = time_step(2 + (i as u64 % (interval - 1).max(1)))?;
+        plain.push(elapsed);
+        splits.push(split);
     }
-    let r1_step = time_step(interval)?;
+    let (r1_step, _) = time_step(interval)?;
+    splits.sort_by(|a, b| (a.0 + a.1).total_cmp(&(b.0 + b.1)));
+    let (generator_half, discriminator_half) = splits[splits.len() / 2];
     let plain_step = median(plain);
     let interval = interval as f64;
     let per_step = (plain_step.as_secs_f64() * (interval - 1.0) + r1_step.as_secs_f64()) / interval;
@@ -228,6 +237,8 @@ pub fn bench_training(
         plain_step,
         r1_step,
         sec_per_kimg: per_step * 1000.0 / batch_size as f64,
+        generator_half: Duration::from_secs_f64(generator_half),
+        discriminator_half: Duration::from_secs_f64(discriminator_half),
         peak_memory: peak_resident_memory(),
     })
 }
@@ -242,18 +253,20 @@ pub fn peak_resident_memory() -> Option<u64> {
 
 pub fn print_training_table(rows: &[TrainingBench]) {
     println!(
-        "{:<10} {:>6} {:>12} {:>12} {:>12} {:>10}",
-        "config", "batch", "step s", "R1 step s", "sec/kimg", "peak RSS"
+        "{:<10} {:>6} {:>12} {:>8} {:>8} {:>12} {:>12} {:>10}",
+        "config", "batch", "step s", "G s", "D s", "R1 step s", "sec/kimg", "peak RSS"
     );
     for r in rows {
         let memory = r.peak_memory.map_or("-".to_string(), |b| {
             format!("{:.1} GiB", b as f64 / (1u64 << 30) as f64)
         });
         println!(
-            "{:<10} {:>6} {:>12.3} {:>12.3} {:>12.0} {:>10}",
+            "{:<10} {:>6} {:>12.3} {:>8.3} {:>8.3} {:>12.3} {:>12.0} {:>10}",
             r.name,
             r.batch_size,
             r.plain_step.as_secs_f64(),
+            r.generator_half.as_secs_f64(),
+            r.discriminator_half.as_secs_f64(),
             r.r1_step.as_secs_f64(),
             r.sec_per_kimg,
             memory

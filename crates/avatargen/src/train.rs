@@ -64,6 +64,12 @@ pub struct StepMetrics {
     pub fake_logit: f64,
     pub alpha: f64,
     pub sec_per_kimg: f64,
+    /// Wall-clock seconds of the generator's half of the step (forward, losses,
+    /// backward, update) and of the discriminator's (with R1 when it ran).
+    #[serde(default)]
+    pub seconds_generator: f64,
+    #[serde(default)]
+    pub seconds_discriminator: f64,
 }
 
 pub struct Trainer {
@@ -160,6 +166,7 @@ impl Trainer {
         cameras: &Tensor,
         bodies: &Tensor,
     ) -> Result<StepMetrics> {
+        let started = Instant::now();
         tch::manual_seed((self.seed.wrapping_mul(1_000_003) ^ self.step) as i64);
         let cfg = self.config.clone();
         let batch = images.size()[0];
@@ -239,6 +246,9 @@ impl Trainer {
         finite?;
         self.adam_g.update(&self.generator_vs);
 
+        let seconds_generator = started.elapsed().as_secs_f64();
+        let started = Instant::now();
+
         // Discriminator.
         let fake_image = out.image.detach();
         let fake_raw = out.raw_rgb.detach();
@@ -279,6 +289,7 @@ impl Trainer {
         crate::adam::zero_grad(&self.discriminator_vs);
         total_d.backward();
         self.adam_d.update(&self.discriminator_vs);
+        let seconds_discriminator = started.elapsed().as_secs_f64();
 
         // Generator EMA, with a half-life of ema_kimg thousand images.
         let beta = 0.5f64.powf(batch as f64 / (cfg.train.ema_kimg * 1000.0).max(1e-8));
@@ -311,6 +322,8 @@ impl Trainer {
             fake_logit: fake_d.mean(Kind::Float).double_value(&[]),
             alpha: self.generator.field.alpha().double_value(&[0]),
             sec_per_kimg: 0.0,
+            seconds_generator,
+            seconds_discriminator,
         })
     }
 

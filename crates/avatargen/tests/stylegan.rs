@@ -651,8 +651,9 @@ fn channels_last_keeps_values_and_resampling_keeps_the_layout() {
     assert_eq!(y.stride(), [7 * 6 * 5, 1, 6 * 5, 5]);
     assert!(y.equal(&x));
     // Every resampling path gives channels-last output and the NCHW result.
+    // upsample2d returns a crop (a view) of a channels-last tensor: channels innermost.
+    assert_eq!(upsample2d(&y).stride()[1], 1);
     for out in [
-        upsample2d(&x),
         downsample2d(&x),
         conv2d_resample(
             &x,
@@ -670,6 +671,19 @@ fn channels_last_keeps_values_and_resampling_keeps_the_layout() {
         ),
     ] {
         assert!(is_channels_last(&out), "strides {:?}", out.stride());
+    }
+    // One sample through the modulated convolutions keeps the exact dense strides (a
+    // reshape there once left a batch stride of C, which made oneDNN 5-7x slower).
+    let one = channels_last(&x.narrow(0, 0, 1));
+    let w = Tensor::randn([4, 5, 3, 3], (Kind::Float, Device::Cpu));
+    let styles = Tensor::randn([1, 5], (Kind::Float, Device::Cpu));
+    for up in [1, 2] {
+        let out = modulated_conv2d(&one, &w, &styles, true, up);
+        assert!(
+            is_channels_last(&out),
+            "up {up}: strides {:?}",
+            out.stride()
+        );
     }
     // The values of these paths are pinned by the direct-loop references above, which
     // now run through the channels-last code.
@@ -818,5 +832,20 @@ fn fused_layers_equal_the_unfused_formulas() {
         let expected = lrelu_reference(&linear) * (std::f64::consts::SQRT_2 * 0.5);
         let d = max_abs_diff(&got, &expected);
         assert!(d < 1e-4, "down {down}: {d}");
+    }
+}
+
+#[test]
+fn upsample2d_by_bilinear_resizing_is_the_fir_upsampling() {
+    // The bilinear shortcut against StyleGAN2's definition (zero insertion, pad [2, 1],
+    // [1, 3, 3, 1] filter, gain 4), borders included, on odd and even sizes.
+    tch::manual_seed(24);
+    let f = normalised(&FIR_TAPS);
+    for (h, w) in [(7, 6), (1, 1), (4, 9)] {
+        let x = Tensor::randn([2, 3, h, w], (Kind::Float, Device::Cpu));
+        let reference = upfirdn2d(&x, &f, 2, 1, [2, 1, 2, 1], 4.0);
+        let got = upsample2d(&x);
+        assert_eq!(got.size(), [2, 3, 2 * h, 2 * w]);
+        assert!(max_abs_diff(&got, &reference) < 1e-5, "{h}x{w}");
     }
 }

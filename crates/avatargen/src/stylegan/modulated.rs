@@ -109,16 +109,15 @@ fn modulated_conv2d_grouped_scaled(
         s.expand([b, o, i], false)
     };
     let wt = weight.unsqueeze(0) * scale.reshape([b, o, i, 1, 1]);
+    let wt = wt.reshape([b * o, i, k, k]);
+    if b == 1 {
+        // No reshapes: a reshape of a one-sample channels-last tensor keeps a batch stride
+        // of C, which oneDNN reads as another layout and runs 5-7x slower.
+        return conv2d_resample_bias(x, &wt, bias, up, 1, 1);
+    }
     // The grouped convolution has B * O outputs: the bias repeats per sample.
     let bias = bias.map(|bias| bias.repeat([b]));
-    let y = conv2d_resample_bias(
-        &x.reshape([1, b * i, h, w]),
-        &wt.reshape([b * o, i, k, k]),
-        bias.as_ref(),
-        up,
-        1,
-        b,
-    );
+    let y = conv2d_resample_bias(&x.reshape([1, b * i, h, w]), &wt, bias.as_ref(), up, 1, b);
     let (_, _, oh, ow) = y.size4().unwrap();
     y.reshape([b, o, oh, ow])
 }
