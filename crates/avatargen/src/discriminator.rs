@@ -11,7 +11,7 @@ use crate::stylegan::layers::{
     Activation, Conv2d, Conv2dConfig, FullyConnected, FullyConnectedConfig,
 };
 use crate::stylegan::mapping::{Mapping, MappingConfig};
-use crate::stylegan::upfirdn::{cast, channels_last, resize_bilinear_aa};
+use crate::stylegan::upfirdn::{block_input, cast, resize_bilinear_aa};
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
@@ -249,7 +249,7 @@ impl DiscriminatorBlock {
 
     /// Features in this block's kind (float32 or bfloat16).
     pub fn forward(&self, x: Option<&Tensor>, img: &Tensor) -> Tensor {
-        let prepare = |x: &Tensor| channels_last(&cast(x, self.kind));
+        let prepare = |x: &Tensor| block_input(x, self.kind);
         let x = match (&self.fromrgb, x) {
             (Some(f), _) => f.forward(&prepare(img)),
             (None, Some(x)) => prepare(x),

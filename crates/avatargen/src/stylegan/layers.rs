@@ -54,19 +54,6 @@ impl Activation {
     }
 }
 
-/// Adds a per-channel bias (dimension 1) and applies the activation.
-pub fn bias_act(x: &Tensor, bias: Option<&Tensor>, act: Activation, gain: f64) -> Tensor {
-    let x = match bias {
-        Some(b) => {
-            let mut shape = vec![1i64; x.dim()];
-            shape[1] = -1;
-            x + super::upfirdn::cast(b, x.kind()).reshape(shape.as_slice())
-        }
-        None => x.shallow_clone(),
-    };
-    act.apply(&x, gain)
-}
-
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct FullyConnectedConfig {
     pub in_features: i64,

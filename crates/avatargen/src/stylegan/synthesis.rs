@@ -3,7 +3,7 @@
 //! it produces EG3D's tri-plane, `out_channels` = 3 planes x C features.
 
 use super::modulated::{ModulatedConv2d, ModulatedConvConfig, NoiseMode, ToRgb, ToRgbConfig};
-use super::upfirdn::{cast, channels_last, upsample2d};
+use super::upfirdn::{block_input, cast, upsample2d};
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
@@ -187,7 +187,7 @@ impl SynthesisBlock {
         );
         let w = |i: i64| ws.select(1, i);
         // Channels-last in the block's kind: see `upfirdn` for why.
-        let prepare = |x: &Tensor| channels_last(&cast(x, self.kind));
+        let prepare = |x: &Tensor| block_input(x, self.kind);
         let (x, next) = match (&self.constant, &self.conv0) {
             (Some(c), _) => {
                 let b = ws.size()[0];

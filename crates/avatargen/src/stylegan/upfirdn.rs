@@ -11,9 +11,9 @@
 //! Everything here keeps its input channels-last ("NHWC strides on an NCHW shape", what
 //! PyTorch's `channels_last` memory format is): oneDNN's convolutions run 1.3x faster on
 //! it in float32, its depthwise FIR filters 3x faster, and in bfloat16 (AMX) a 3x3
-//! convolution 4-5x faster than float32 NCHW (`tools`-free measurements in the session
-//! notes of issue 5). Weights and filter taps are cast to the activations' kind, so a
-//! block runs in bfloat16 by casting only its input.
+//! convolution 4-5x faster than float32 NCHW (measured on the 2-core Xeon with AMX the
+//! tests run on). Weights and filter taps are cast to the activations' kind, so a block
+//! runs in bfloat16 by casting only its input ([`block_input`]).
 
 use tch::{Kind, Tensor};
 
@@ -36,6 +36,12 @@ pub fn is_channels_last(x: &Tensor) -> bool {
         return true;
     };
     x.stride() == [h * w * c, 1, w * c, c]
+}
+
+/// `x` as a block computing in `kind` takes its input: cast, then channels-last (each a
+/// no-op when it already holds).
+pub fn block_input(x: &Tensor, kind: Kind) -> Tensor {
+    channels_last(&cast(x, kind))
 }
 
 /// `x` cast to `kind` (no copy when it already has it).
