@@ -1,8 +1,36 @@
 //! One configuration struct for the whole model, saved inside every checkpoint, with the
-//! paper's preset and a tiny one for CPU. Every size the paper ablates is a field here.
+//! paper's preset and a tiny one for CPU. Every size the paper ablates, and every
+//! hyper-parameter a network would otherwise bury in its code, is a field here. The
+//! presets live only here: each part's own config (mapping, synthesis,
+//! super-resolution, discriminator) is derived from a `Config` by `From<&Config>`, so
+//! the parts cannot drift from the whole.
 
+use crate::discriminator::DiscriminatorConfig;
+use crate::model::superres::SuperResolutionConfig;
+use crate::stylegan::{MappingConfig, SynthesisConfig};
+use avatargen_body::pose::BODY_VECTOR_LEN;
+use avatargen_geometry::camera::LABEL_LEN as CAMERA_LABEL_LEN;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// Length of the discriminators' conditioning vector: the camera label, then the body
+/// vector p (`docs/architecture.md`, labels).
+pub const DISCRIMINATOR_CONDITIONING_LEN: usize = CAMERA_LABEL_LEN + BODY_VECTOR_LEN;
+
+// Defaults of fields added after the first checkpoints were written: the values those
+// checkpoints were trained with.
+fn default_mapping_lr_multiplier() -> f64 {
+    0.01
+}
+fn default_w_avg_beta() -> f64 {
+    0.995
+}
+fn default_mbstd_group() -> usize {
+    4
+}
+fn default_mbstd_channels() -> usize {
+    1
+}
 
 /// How geometry becomes density (ablation "SDF vs density").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -29,6 +57,13 @@ pub struct GeneratorConfig {
     pub z_dim: usize,
     pub w_dim: usize,
     pub mapping_layers: usize,
+    /// Learning-rate multiplier of the mapping layers (StyleGAN2: 0.01, so the mapping
+    /// moves 100x slower than the synthesis).
+    #[serde(default = "default_mapping_lr_multiplier")]
+    pub mapping_lr_multiplier: f64,
+    /// Decay per step of the running mean of w that truncation pulls towards.
+    #[serde(default = "default_w_avg_beta")]
+    pub w_avg_beta: f64,
     /// Side of each tri-plane.
     pub triplane_resolution: usize,
     /// Channels per plane (the synthesis network outputs 3x this).
@@ -114,6 +149,16 @@ pub struct TrainConfig {
     pub disc_channel_base: usize,
     pub disc_channel_max: usize,
     pub disc_mapping_layers: usize,
+    /// Learning-rate multiplier of the discriminators' conditioning map.
+    #[serde(default = "default_mapping_lr_multiplier")]
+    pub disc_mapping_lr_multiplier: f64,
+    /// Minibatch-standard-deviation group size (StyleGAN2: 4); the layer uses the
+    /// largest divisor of the batch not above it.
+    #[serde(default = "default_mbstd_group")]
+    pub mbstd_group: usize,
+    /// Feature maps the minibatch-standard-deviation layer appends.
+    #[serde(default = "default_mbstd_channels")]
+    pub mbstd_channels: usize,
     pub snapshot_kimg: f64,
     /// Highest-resolution discriminator blocks computed in bfloat16 (see
     /// `GeneratorConfig::bf16_synthesis_blocks`); absent in older configs: 0.
@@ -121,44 +166,10 @@ pub struct TrainConfig {
     pub disc_bf16_blocks: usize,
 }
 
-impl TrainConfig {
-    pub fn paper() -> Self {
-        TrainConfig {
-            batch_size: 16,
-            lr_generator: 2.5e-3,
-            lr_discriminator: 2e-3,
-            adam_betas: [0.0, 0.99],
-            ema_kimg: 5.0,
-            growth_kimg: 2000.0,
-            swap_probability: 0.5,
-            flip: true,
-            face_discriminator: true,
-            disc_channel_base: 32768,
-            disc_channel_max: 512,
-            disc_mapping_layers: 8,
-            snapshot_kimg: 200.0,
-            disc_bf16_blocks: 4,
-        }
-    }
-
-    pub fn tiny() -> Self {
-        TrainConfig {
-            batch_size: 8,
-            ema_kimg: 0.5,
-            growth_kimg: 0.0,
-            disc_channel_base: 4096,
-            disc_channel_max: 128,
-            disc_mapping_layers: 2,
-            snapshot_kimg: 1.0,
-            disc_bf16_blocks: 0,
-            ..TrainConfig::paper()
-        }
-    }
-}
-
 impl Default for TrainConfig {
+    /// The paper's settings (configs written before `train` existed trained with them).
     fn default() -> Self {
-        TrainConfig::paper()
+        Config::paper().train
     }
 }
 
@@ -174,7 +185,7 @@ pub struct Config {
 }
 
 impl Config {
-    /// The paper's sizes (appendix and DESIGN.md).
+    /// The paper's sizes and weights (its appendix; EG3D where it is silent).
     pub fn paper() -> Self {
         Config {
             name: "paper".into(),
@@ -183,6 +194,8 @@ impl Config {
                 z_dim: 512,
                 w_dim: 512,
                 mapping_layers: 8,
+                mapping_lr_multiplier: 0.01,
+                w_avg_beta: 0.995,
                 triplane_resolution: 256,
                 triplane_channels: 32,
                 channel_base: 32768,
@@ -209,8 +222,38 @@ impl Config {
                 bf16_synthesis_blocks: 4,
                 bf16_superres: true,
             },
-            loss: LossConfig::paper(),
-            train: TrainConfig::paper(),
+            // λ_Reg 10, λ_Eik 1e-3, λ_Minsurf 0.05, λ_Deform 10, λ_Prior 1.
+            loss: LossConfig {
+                r1_gamma: 10.0,
+                r1_interval: 16,
+                eikonal: 1e-3,
+                minimal_surface: 0.05,
+                minimal_surface_sharpness: 100.0,
+                deformation: 10.0,
+                prior: 1.0,
+                body_sdf_prior: true,
+                prior_space: PriorSpace::Observation,
+                prior_kappa: 0.01,
+            },
+            train: TrainConfig {
+                batch_size: 16,
+                lr_generator: 2.5e-3,
+                lr_discriminator: 2e-3,
+                adam_betas: [0.0, 0.99],
+                ema_kimg: 5.0,
+                growth_kimg: 2000.0,
+                swap_probability: 0.5,
+                flip: true,
+                face_discriminator: true,
+                disc_channel_base: 32768,
+                disc_channel_max: 512,
+                disc_mapping_layers: 8,
+                disc_mapping_lr_multiplier: 0.01,
+                mbstd_group: 4,
+                mbstd_channels: 1,
+                snapshot_kimg: 200.0,
+                disc_bf16_blocks: 4,
+            },
         }
     }
 
@@ -238,7 +281,15 @@ impl Config {
         g.deformation_frequencies = 4;
         g.bf16_synthesis_blocks = 0;
         g.bf16_superres = false;
-        c.train = TrainConfig::tiny();
+        let t = &mut c.train;
+        t.batch_size = 8;
+        t.ema_kimg = 0.5;
+        t.growth_kimg = 0.0;
+        t.disc_channel_base = 4096;
+        t.disc_channel_max = 128;
+        t.disc_mapping_layers = 2;
+        t.snapshot_kimg = 1.0;
+        t.disc_bf16_blocks = 0;
         c
     }
 
@@ -306,24 +357,94 @@ impl Config {
         if g.alpha_init.is_nan() || g.alpha_init <= 0.0 {
             return Err("generator.alpha_init must be positive".into());
         }
+        if g.mapping_lr_multiplier.is_nan() || g.mapping_lr_multiplier <= 0.0 {
+            return Err("generator.mapping_lr_multiplier must be positive".into());
+        }
+        if !(0.0..1.0).contains(&g.w_avg_beta) {
+            return Err("generator.w_avg_beta must be in [0, 1)".into());
+        }
+        let t = &self.train;
+        if t.disc_mapping_lr_multiplier.is_nan() || t.disc_mapping_lr_multiplier <= 0.0 {
+            return Err("train.disc_mapping_lr_multiplier must be positive".into());
+        }
+        if t.mbstd_channels == 0 {
+            return Err("train.mbstd_channels must be at least 1".into());
+        }
+        if t.batch_size == 0 {
+            return Err("train.batch_size must be at least 1".into());
+        }
+        if t.disc_mapping_layers == 0 {
+            return Err("train.disc_mapping_layers must be at least 1".into());
+        }
+        let superres = SuperResolutionConfig::from(self);
+        superres
+            .validate()
+            .map_err(|e| format!("generator.superres_channels / image_resolution: {e}"))?;
         Ok(())
     }
 }
 
-impl LossConfig {
-    /// The paper's weights: λ_Reg 10, λ_Eik 1e-3, λ_Minsurf 0.05, λ_Deform 10, λ_Prior 1.
-    pub fn paper() -> Self {
-        LossConfig {
-            r1_gamma: 10.0,
-            r1_interval: 16,
-            eikonal: 1e-3,
-            minimal_surface: 0.05,
-            minimal_surface_sharpness: 100.0,
-            deformation: 10.0,
-            prior: 1.0,
-            body_sdf_prior: true,
-            prior_space: PriorSpace::Observation,
-            prior_kappa: 0.01,
+impl From<&Config> for MappingConfig {
+    /// The generator's mapping network: z and the conditioning camera to w.
+    fn from(c: &Config) -> Self {
+        let g = &c.generator;
+        MappingConfig {
+            z_dim: g.z_dim as i64,
+            c_dim: CAMERA_LABEL_LEN as i64,
+            w_dim: g.w_dim as i64,
+            num_layers: g.mapping_layers as i64,
+            lr_multiplier: g.mapping_lr_multiplier,
+            w_avg_beta: g.w_avg_beta,
+        }
+    }
+}
+
+impl From<&Config> for SynthesisConfig {
+    /// The tri-plane backbone: 3 planes of `triplane_channels` each.
+    fn from(c: &Config) -> Self {
+        let g = &c.generator;
+        SynthesisConfig {
+            w_dim: g.w_dim as i64,
+            resolution: g.triplane_resolution as i64,
+            out_channels: 3 * g.triplane_channels as i64,
+            channel_base: g.channel_base as i64,
+            channel_max: g.channel_max as i64,
+            bf16_blocks: g.bf16_synthesis_blocks as i64,
+        }
+    }
+}
+
+impl From<&Config> for SuperResolutionConfig {
+    /// From the feature image at the final neural resolution to the output image.
+    fn from(c: &Config) -> Self {
+        let g = &c.generator;
+        SuperResolutionConfig {
+            in_channels: g.feature_channels as i64,
+            in_resolution: g.neural_resolution_final as i64,
+            out_resolution: g.image_resolution as i64,
+            w_dim: g.w_dim as i64,
+            channels: [g.superres_channels[0] as i64, g.superres_channels[1] as i64],
+            bf16: g.bf16_superres,
+        }
+    }
+}
+
+impl From<&Config> for DiscriminatorConfig {
+    /// The dual discriminator on the final image ⊕ upsampled raw render, conditioned on
+    /// camera and body; [`DiscriminatorConfig::face`] derives the face discriminator.
+    fn from(c: &Config) -> Self {
+        let t = &c.train;
+        DiscriminatorConfig {
+            resolution: c.generator.image_resolution as i64,
+            in_channels: 6,
+            c_dim: DISCRIMINATOR_CONDITIONING_LEN as i64,
+            channel_base: t.disc_channel_base as i64,
+            channel_max: t.disc_channel_max as i64,
+            mapping_layers: t.disc_mapping_layers as i64,
+            mapping_lr_multiplier: t.disc_mapping_lr_multiplier,
+            mbstd_group: t.mbstd_group as i64,
+            mbstd_channels: t.mbstd_channels as i64,
+            bf16_blocks: t.disc_bf16_blocks as i64,
         }
     }
 }
@@ -350,5 +471,45 @@ mod tests {
         let mut c = Config::tiny();
         c.generator.knn_k = 0;
         assert!(c.validate().unwrap_err().contains("knn_k"));
+        let mut c = Config::tiny();
+        c.generator.w_avg_beta = 1.0;
+        assert!(c.validate().unwrap_err().contains("w_avg_beta"));
+    }
+
+    #[test]
+    fn part_configs_follow_the_whole() {
+        for c in [Config::paper(), Config::tiny()] {
+            let g = &c.generator;
+            let superres = SuperResolutionConfig::from(&c);
+            assert_eq!(superres.in_channels, g.feature_channels as i64);
+            assert_eq!(superres.in_resolution, g.neural_resolution_final as i64);
+            assert_eq!(superres.out_resolution, g.image_resolution as i64);
+            let synthesis = SynthesisConfig::from(&c);
+            assert_eq!(synthesis.out_channels, 3 * g.triplane_channels as i64);
+            let mapping = MappingConfig::from(&c);
+            assert_eq!(mapping.c_dim, 25);
+            assert_eq!(mapping.lr_multiplier, g.mapping_lr_multiplier);
+            let d = DiscriminatorConfig::from(&c);
+            assert_eq!(d.c_dim, 25 + 86);
+            assert_eq!(d.mbstd_group, c.train.mbstd_group as i64);
+            d.validate().unwrap();
+            d.face().validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn configs_without_the_newer_fields_load_with_the_values_they_were_trained_with() {
+        let mut value = serde_json::to_value(Config::tiny()).unwrap();
+        for (section, key) in [
+            ("generator", "mapping_lr_multiplier"),
+            ("generator", "w_avg_beta"),
+            ("train", "disc_mapping_lr_multiplier"),
+            ("train", "mbstd_group"),
+            ("train", "mbstd_channels"),
+        ] {
+            value[section].as_object_mut().unwrap().remove(key).unwrap();
+        }
+        let back: Config = serde_json::from_value(value).unwrap();
+        assert_eq!(back, Config::tiny());
     }
 }

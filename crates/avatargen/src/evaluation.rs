@@ -4,10 +4,9 @@
 
 use crate::data::posed::{iou, pose_labels, silhouette_mask};
 use crate::data::{Dataset, Entry};
-use crate::generator::{GenerateOptions, Generator, GeneratorInput};
-use crate::posed_body::BodyContext;
+use crate::model::{BodyContext, GenerateOptions, Generator, GeneratorInput};
 use anyhow::Result;
-use avatargen_body::model::tensor_to_vec_f32;
+use avatargen_body::tensors::tensor_to_vec_f32;
 use tch::{Device, Kind, Tensor};
 
 /// Bins per channel of the RGB histograms (4³ = 64 bins).
@@ -47,22 +46,17 @@ pub fn evaluate(
     device: Device,
 ) -> Result<Evaluation> {
     let entries: Vec<&Entry> = dataset.entries().iter().take(n.max(1)).collect();
-    let n = entries.len() as i64;
-    let cameras: Vec<f32> = entries.iter().flat_map(|e| e.label.camera).collect();
-    let bodies: Vec<f32> = entries
-        .iter()
-        .flat_map(|e| e.label.body.to_vector())
-        .collect();
-    let cameras = Tensor::from_slice(&cameras).view([n, 25]).to_device(device);
-    let z: Vec<Tensor> = (0..n as u64)
-        .map(|s| crate::model::latent(s, generator.config.generator.z_dim))
-        .collect();
-    let input = GeneratorInput {
-        z: Tensor::stack(&z, 0).to_device(device),
-        conditioning_camera: cameras.shallow_clone(),
-        render_camera: cameras,
-        body: Tensor::from_slice(&bodies).view([n, -1]).to_device(device),
-    };
+    let cameras: Vec<_> = entries.iter().map(|e| e.label.camera).collect();
+    let bodies: Vec<_> = entries.iter().map(|e| e.label.body.to_vector()).collect();
+    let seeds: Vec<u64> = (0..entries.len() as u64).collect();
+    let input = GeneratorInput::from_seeds(
+        &seeds,
+        generator.config.generator.z_dim,
+        &cameras,
+        &cameras,
+        &bodies,
+        device,
+    )?;
     let options = GenerateOptions::inference(&generator.config, 1.0);
     let out = tch::no_grad(|| generator.forward(context, &input, &options))?;
     let r = out.mask.size()[3] as usize;

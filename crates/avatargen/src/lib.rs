@@ -1,31 +1,27 @@
-//! AvatarGen: a 3D-aware GAN of animatable clothed humans (paper in
-//! `shared/paper/avatargen.tex`, map in `DESIGN.md`).
+//! AvatarGen: a 3D-aware GAN of animatable clothed humans. The folders follow the
+//! architecture (`docs/architecture.md` maps each paper concept to its file):
+//!
+//! - [`model`]: the generator G(z | c, p) and its parts: tri-plane, canonical mapping,
+//!   deformation, body SDF, neural field, super-resolution, and the body context;
+//! - [`rendering`]: rays, sampling and culling, volume integration, the renderer;
+//! - [`stylegan`]: StyleGAN2 layers, FIR resampling, modulated convolution, mapping and
+//!   synthesis networks;
+//! - [`discriminator`]: the residual discriminator, dual discrimination, the face crop;
+//! - [`training`]: the loop, its phases, losses, EMA, optimiser, checkpoints;
+//! - [`data`]: datasets, labels, loading, synthetic data;
+//! - [`evaluation`]: measures of a generator;
+//! - [`apps`]: what the commands do: generate, mesh, body views, demo, benchmarks;
+//! - [`config`]: the one configuration, with the presets; [`timing`]: stage times;
+//!   [`io`]: images and atomic writes.
 
-pub mod adam;
-pub mod atomic;
-pub mod bench;
-pub mod bench_geometry;
-pub mod body_sdf;
-pub mod canonical;
-pub mod checkpoint;
+pub mod apps;
 pub mod config;
 pub mod data;
-pub mod decoder;
-pub mod deformation;
-pub mod demo;
 pub mod discriminator;
 pub mod evaluation;
-pub mod generate;
-pub mod generator;
-pub mod image_io;
-pub mod losses;
-pub mod mesh_export;
+pub mod io;
 pub mod model;
-pub mod posed_body;
-pub mod preview;
-pub mod rays;
-pub mod renderer;
+pub mod rendering;
 pub mod stylegan;
-pub mod train;
-pub mod triplane;
-pub mod volume;
+pub mod timing;
+pub mod training;

@@ -10,7 +10,7 @@ use avatargen::data::posed::{iou, pose_labels, silhouette_mask};
 use avatargen::data::sampler::{view_yaw, YawRebalance};
 use avatargen::data::synth::{read_depth_png, synthesize, SynthOptions};
 use avatargen::data::{check_dataset, CheckOptions};
-use avatargen::image_io::{read_png, write_png, RgbImage};
+use avatargen::io::images::{read_png, write_png, RgbImage};
 use avatargen_body::skeleton::MIRROR_JOINT;
 use avatargen_body::{BodyModel, BodyPose};
 use avatargen_geometry::camera::Camera;
@@ -179,7 +179,7 @@ fn label_round_trip_through_the_file() {
 #[test]
 fn flipping_image_and_label_agrees_with_rendering_the_mirrored_label() {
     let model = model();
-    let mut body = avatargen::demo::load_asset_pose("walk").unwrap();
+    let mut body = avatargen_body::assets::asset_pose("walk").unwrap();
     body.set_joint(16, [0.0, 0.0, 0.3]); // left arm up, right arm down: very asymmetric
     body.global_orient = [0.05, 0.4, 0.0];
     body.transl = [0.05, 0.0, 0.02];
@@ -635,14 +635,19 @@ fn check_reports_distributions_and_writes_a_contact_sheet() {
 }
 
 #[test]
-#[ignore = "benchmark: cargo test -p avatargen --test data bench_loader -- --ignored --nocapture"]
+#[ignore = "benchmark (`avatargen bench data` prints it): cargo test -p avatargen --test data bench_loader -- --ignored"]
 fn bench_loader_throughput() {
     for workers in [None, Some(2)] {
-        let options = avatargen::data::BenchOptions {
+        let options = avatargen::apps::bench::data::BenchOptions {
             workers,
-            ..avatargen::data::BenchOptions::default()
+            ..avatargen::apps::bench::data::BenchOptions::default()
         };
-        assert_eq!(avatargen::data::bench_loader(&options).unwrap().len(), 2);
+        assert_eq!(
+            avatargen::apps::bench::data::bench_loader(&options)
+                .unwrap()
+                .len(),
+            2
+        );
     }
 }
 

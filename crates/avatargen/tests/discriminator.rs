@@ -1,5 +1,6 @@
 //! Dual and face discriminators: shapes, the projection head, minibatch std, gradients.
 
+use avatargen::config::Config;
 use avatargen::discriminator::*;
 use tch::{nn, Device, Kind, Tensor};
 
@@ -13,7 +14,9 @@ fn small(resolution: i64, in_channels: i64, c_dim: i64) -> DiscriminatorConfig {
         channel_base: 256,
         channel_max: 16,
         mapping_layers: 2,
+        mapping_lr_multiplier: 0.01,
         mbstd_group: 4,
+        mbstd_channels: 1,
         bf16_blocks: 0,
     }
 }
@@ -26,7 +29,7 @@ fn to_vec(t: &Tensor) -> Vec<f32> {
 fn output_shapes_of_presets() {
     tch::manual_seed(0);
     let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = DiscriminatorConfig::tiny();
+    let cfg = DiscriminatorConfig::from(&Config::tiny());
     let d = Discriminator::new(vs.root() / "d", &cfg);
     let face_cfg = cfg.face();
     assert_eq!(
@@ -44,7 +47,12 @@ fn output_shapes_of_presets() {
     assert_eq!(face.forward(&crop, &c).size(), [2, 1]);
     // Paper: 80 px heads out of 512, run at 64^2.
     assert_eq!(face_crop_size(512), 80);
-    assert_eq!(DiscriminatorConfig::paper().face().resolution, 64);
+    assert_eq!(
+        DiscriminatorConfig::from(&Config::paper())
+            .face()
+            .resolution,
+        64
+    );
     assert_eq!(face_resolution(256), 32);
     // Unconditional variant.
     let u = Discriminator::new(vs.root() / "u", &small(16, 3, 0));
@@ -141,6 +149,40 @@ fn minibatch_std_matches_hand_computation() {
             }
         }
     }
+}
+
+#[test]
+fn minibatch_std_with_several_channel_sets() {
+    // Each set of channels gets its own appended map: the hand computation on that set.
+    tch::manual_seed(4);
+    let (n, group) = (4, 2);
+    let x = Tensor::randn([n, 4, 2, 2], OPTS);
+    let y = minibatch_std(&x, group, 2);
+    assert_eq!(y.size(), [n, 6, 2, 2]);
+    for set in 0..2 {
+        let part = x.narrow(1, 2 * set, 2).contiguous();
+        let want = mbstd_ref(&to_vec(&part), n as usize, 8, 2);
+        for s in 0..n {
+            for v in to_vec(&y.get(s).get(4 + set)) {
+                assert!((v as f64 - want[s as usize]).abs() < 1e-5, "set {set}");
+            }
+        }
+    }
+    // The discriminator's epilogue takes the extra maps.
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = DiscriminatorConfig {
+        mbstd_channels: 2,
+        ..small(16, 3, 0)
+    };
+    let d = Discriminator::new(vs.root(), &cfg);
+    assert_eq!(
+        d.forward(
+            &Tensor::randn([4, 3, 16, 16], OPTS),
+            &Tensor::zeros([4, 0], OPTS)
+        )
+        .size(),
+        [4, 1]
+    );
 }
 
 #[test]

@@ -1,13 +1,13 @@
 //! The generator: canonical mapping, gradients, determinism and checkpoints.
 
-use avatargen::canonical::{inverse_lbs_to_canonical, NearestVertices};
-use avatargen::checkpoint;
+use avatargen::apps::cameras::portrait_camera;
 use avatargen::config::Config;
-use avatargen::generator::{GenerateOptions, GeneratorInput};
-use avatargen::model::{latent, portrait_camera, GeneratorModel};
-use avatargen::posed_body::PosedBodies;
-use avatargen::renderer::field_at_points;
-use avatargen_body::model::tensor_to_vec_f32;
+use avatargen::model::canonical_mapping::{canonical_mapping, NearestVertices};
+use avatargen::model::{
+    latent, FieldBatch, GenerateOptions, GeneratorInput, LoadedGenerator, PosedBodies,
+};
+use avatargen::training::checkpoint;
+use avatargen_body::tensors::tensor_to_vec_f32;
 use avatargen_body::BodyPose;
 use tch::{Device, Kind, Tensor};
 
@@ -21,7 +21,7 @@ fn small_config() -> Config {
 }
 
 fn walk_pose() -> BodyPose {
-    let mut pose = avatargen::demo::load_asset_pose("walk").unwrap();
+    let mut pose = avatargen_body::assets::asset_pose("walk").unwrap();
     pose.betas = vec![1.0, -0.5, 0.8, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0];
     pose.transl = [0.05, 0.02, -0.1];
     pose
@@ -33,19 +33,28 @@ fn body_tensor(pose: &BodyPose) -> Tensor {
 
 #[test]
 fn posed_vertices_land_on_the_canonical_body() {
-    let model = GeneratorModel::random_init(&small_config(), 0, Device::Cpu).unwrap();
+    let model = LoadedGenerator::random_init(&small_config(), 0, Device::Cpu).unwrap();
     let context = &model.context;
     let bodies = PosedBodies::new(context, &body_tensor(&walk_pose())).unwrap();
     let lookup = NearestVertices::find(&bodies.trees[0], &bodies.vertices[0], 1, None).unwrap();
-    let (weights, offsets) = lookup.skinning(&context.model.weights, &bodies.rest_offsets.get(0));
-    let mapped = inverse_lbs_to_canonical(
-        &bodies.output.vertices.get(0),
-        &weights,
-        &offsets,
-        &bodies.output.transforms,
-        &context.canonical.transforms,
-    );
-    let err = (mapped - &context.canonical.vertices)
+    // At initialisation the residual deformation is exactly zero (its output layer is),
+    // so x̄ is the inverse LBS alone.
+    let g = &model.generator;
+    let camera = Tensor::from_slice(&portrait_camera(bodies.bounds[0], 0.0).unwrap().to_label())
+        .view([1, 25]);
+    let ws = g.map(&latent(0, 128).view([1, -1]), &camera, 1.0, false);
+    let body = body_tensor(&walk_pose());
+    let batch = FieldBatch {
+        field: &g.field,
+        context,
+        bodies: &bodies,
+        planes: &Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+        w: &ws.select(1, 0),
+        body_vectors: &body,
+    };
+    let mapped = canonical_mapping(&batch, 0, &bodies.output.vertices.get(0), &lookup);
+    assert_eq!(mapped.deformation.abs().max().double_value(&[]), 0.0);
+    let err = (mapped.canonical - &context.canonical.vertices)
         .abs()
         .max()
         .double_value(&[]);
@@ -57,7 +66,7 @@ fn posed_vertices_land_on_the_canonical_body() {
 
 #[test]
 fn sdf_gradient_matches_finite_differences() {
-    let model = GeneratorModel::random_init(&small_config(), 1, Device::Cpu).unwrap();
+    let model = LoadedGenerator::random_init(&small_config(), 1, Device::Cpu).unwrap();
     let g = &model.generator;
     let pose = walk_pose();
     let body = body_tensor(&pose);
@@ -78,20 +87,16 @@ fn sdf_gradient_matches_finite_differences() {
             [p[0] + s, p[1] + 0.5 * s, p[2] - s]
         })
         .collect();
-    let at = |pts: &[[f32; 3]], grad: bool| {
-        field_at_points(
-            &g.field,
-            &model.context,
-            &bodies,
-            0,
-            &planes,
-            &ws.select(1, 0),
-            &body,
-            pts,
-            grad,
-        )
-        .unwrap()
+    let w = ws.select(1, 0);
+    let batch = FieldBatch {
+        field: &g.field,
+        context: &model.context,
+        bodies: &bodies,
+        planes: &planes,
+        w: &w,
+        body_vectors: &body,
     };
+    let at = |pts: &[[f32; 3]], grad: bool| batch.at_points(0, pts, grad).unwrap();
     let (x, d, _) = at(&points, true);
     let analytic = Tensor::run_backward(&[d.sum(Kind::Float)], &[&x], false, false).remove(0);
     let analytic = tensor_to_vec_f32(&analytic);
@@ -129,7 +134,7 @@ fn sdf_gradient_matches_finite_differences() {
 #[test]
 fn every_parameter_receives_a_gradient() {
     let config = small_config();
-    let model = GeneratorModel::random_init(&config, 2, Device::Cpu).unwrap();
+    let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
     // The deformation network's zero output layer would block its own gradient: give it
     // a small value, as after a first training step.
     tch::no_grad(|| {
@@ -176,7 +181,7 @@ fn every_parameter_receives_a_gradient() {
 #[test]
 fn same_seed_same_image_and_checkpoints_round_trip() {
     let config = small_config();
-    let model = GeneratorModel::random_init(&config, 4, Device::Cpu).unwrap();
+    let model = LoadedGenerator::random_init(&config, 4, Device::Cpu).unwrap();
     let pose = walk_pose();
     let bodies = PosedBodies::new(&model.context, &body_tensor(&pose)).unwrap();
     let cameras = [
@@ -199,7 +204,7 @@ fn same_seed_same_image_and_checkpoints_round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("g.safetensors");
     model.save(&path).unwrap();
-    let loaded = GeneratorModel::load(&path, Device::Cpu).unwrap();
+    let loaded = LoadedGenerator::load(&path, Device::Cpu).unwrap();
     assert_eq!(loaded.config(), model.config());
     let original = model.vs.variables();
     for (name, t) in loaded.vs.variables() {
@@ -217,7 +222,7 @@ fn same_seed_same_image_and_checkpoints_round_trip() {
     let bytes = std::fs::read(&path).unwrap();
     let broken = dir.path().join("broken.safetensors");
     std::fs::write(&broken, &bytes[..bytes.len() / 2]).unwrap();
-    let e = GeneratorModel::load(&broken, Device::Cpu)
+    let e = LoadedGenerator::load(&broken, Device::Cpu)
         .err()
         .unwrap()
         .to_string();
@@ -228,15 +233,15 @@ fn same_seed_same_image_and_checkpoints_round_trip() {
     // Weights of another architecture under this config.
     let mut wide = config.clone();
     wide.generator.decoder_hidden = 48;
-    let other = GeneratorModel::random_init(&wide, 0, Device::Cpu).unwrap();
+    let other = LoadedGenerator::random_init(&wide, 0, Device::Cpu).unwrap();
     let mismatched = dir.path().join("mismatched.safetensors");
     checkpoint::save(
         &mismatched,
         &checkpoint::named_variables(&other.vs, "generator"),
-        &model.metadata().unwrap(),
+        &checkpoint::metadata(model.config(), &[]).unwrap(),
     )
     .unwrap();
-    let e = GeneratorModel::load(&mismatched, Device::Cpu)
+    let e = LoadedGenerator::load(&mismatched, Device::Cpu)
         .err()
         .unwrap()
         .to_string();
@@ -249,7 +254,7 @@ fn same_seed_same_image_and_checkpoints_round_trip() {
     // Not a checkpoint at all.
     let junk = dir.path().join("junk.safetensors");
     std::fs::write(&junk, b"hello").unwrap();
-    assert!(GeneratorModel::load(&junk, Device::Cpu)
+    assert!(LoadedGenerator::load(&junk, Device::Cpu)
         .err()
         .unwrap()
         .to_string()

@@ -1,7 +1,7 @@
 //! Posed bodies rebuild the spatial structures of earlier batches in place: the answers
 //! must be those of structures built fresh for the same pose.
 
-use avatargen::posed_body::{BodyContext, PosedBodies};
+use avatargen::model::body_context::{BodyContext, PosedBodies};
 use avatargen_body::BodyModel;
 use avatargen_geometry::bvh::SignedDistanceOptions;
 use avatargen_geometry::vec3::Vec3;
@@ -11,7 +11,7 @@ fn body_vectors(names: &[&str], shift: f32) -> Tensor {
     let rows: Vec<Tensor> = names
         .iter()
         .map(|name| {
-            let mut pose = avatargen::demo::load_asset_pose(name).unwrap();
+            let mut pose = avatargen_body::assets::asset_pose(name).unwrap();
             pose.transl = [shift, 0.0, 0.0];
             Tensor::from_slice(&pose.to_vector())
         })

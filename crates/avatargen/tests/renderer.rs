@@ -2,9 +2,9 @@
 //! body alone, so the rendered mask and depth must match the body's silhouette and depth.
 
 use avatargen::config::Config;
-use avatargen::posed_body::{BodyContext, PosedBodies};
-use avatargen::renderer::{render, NeuralField, RenderOptions, Rendered};
-use avatargen_body::model::tensor_to_vec_f32;
+use avatargen::model::{BodyContext, FieldBatch, NeuralField, PosedBodies};
+use avatargen::rendering::{render, RenderOptions, RenderSwitches, Rendered};
+use avatargen_body::tensors::tensor_to_vec_f32;
 use avatargen_body::{BodyModel, BodyPose};
 use avatargen_geometry::camera::Camera;
 use avatargen_geometry::raster::{rasterize, RasterOptions};
@@ -27,7 +27,7 @@ fn scene(config: &Config) -> Scene {
     let mut field = NeuralField::new(vs.root(), config);
     field.sdf.zero_output();
     let context = BodyContext::new(BodyModel::load_named("default").unwrap()).unwrap();
-    let pose = avatargen::demo::load_asset_pose("walk").unwrap();
+    let pose = avatargen_body::assets::asset_pose("walk").unwrap();
     let pose = BodyPose {
         transl: [0.1, 0.0, -0.2],
         ..pose
@@ -73,17 +73,22 @@ fn draw(s: &Scene, resolution: i64, cull: bool) -> Rendered {
     let options = RenderOptions {
         resolution,
         jitter: false,
-        cull,
-        body_guided_bounds: true,
         sample_data: false,
         ray_chunk: 1 << 20,
+        switches: RenderSwitches {
+            cull,
+            body_guided_bounds: true,
+        },
     };
-    tch::no_grad(|| {
-        render(
-            &s.field, &s.context, &s.bodies, &s.planes, &s.w, &s.body, &label, &options,
-        )
-    })
-    .unwrap()
+    let batch = FieldBatch {
+        field: &s.field,
+        context: &s.context,
+        bodies: &s.bodies,
+        planes: &s.planes,
+        w: &s.w,
+        body_vectors: &s.body,
+    };
+    tch::no_grad(|| render(&batch, &label, &options)).unwrap()
 }
 
 #[test]
@@ -158,8 +163,9 @@ fn culled_and_exact_renderers_agree() {
         .double_value(&[]);
     eprintln!(
         "culled evaluated {} of {} samples; max feature diff {diff:.2e}, opacity diff {mask_diff:.2e}",
-        culled.timings.evaluated_samples, culled.timings.total_samples
+        culled.counts.evaluated, culled.counts.total
     );
-    assert!(culled.timings.evaluated_samples < exact.timings.evaluated_samples / 2);
+    assert_eq!(culled.counts.total, exact.counts.total);
+    assert!(culled.counts.evaluated < exact.counts.evaluated / 2);
     assert!(diff < 1e-3 && mask_diff < 1e-3, "{diff} {mask_diff}");
 }

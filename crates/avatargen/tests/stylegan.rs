@@ -1,6 +1,8 @@
 //! StyleGAN2 building blocks: brute-force references, shapes of the presets,
 //! truncation, noise, gradients and equalized learning rate.
 
+use avatargen::config::Config;
+use avatargen::model::superres::{SuperResolution, SuperResolutionConfig};
 use avatargen::stylegan::modulated::{
     modulated_conv2d, modulated_conv2d_batched, modulated_conv2d_grouped,
 };
@@ -8,7 +10,6 @@ use avatargen::stylegan::upfirdn::{
     conv2d_resample, downsample2d, normalised, upfirdn2d, upsample2d, FIR_TAPS,
 };
 use avatargen::stylegan::*;
-use std::time::Instant;
 use tch::{nn, Device, Kind, Tensor};
 
 fn to_vec(t: &Tensor) -> Vec<f32> {
@@ -342,9 +343,10 @@ fn set_noise_strength(vs: &nn::VarStore, value: f64) {
 fn tiny_preset_shapes() {
     tch::manual_seed(6);
     let vs = nn::VarStore::new(Device::Cpu);
-    let mcfg = MappingConfig::tiny();
-    let scfg = SynthesisConfig::tiny();
-    let rcfg = SuperResolutionConfig::tiny();
+    let tiny = Config::tiny();
+    let mcfg = MappingConfig::from(&tiny);
+    let scfg = SynthesisConfig::from(&tiny);
+    let rcfg = SuperResolutionConfig::from(&tiny);
     let map = Mapping::new(vs.root() / "mapping", &mcfg);
     let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
     let sr = SuperResolution::new(vs.root() / "superres", &rcfg);
@@ -365,7 +367,7 @@ fn tiny_preset_shapes() {
     for r in [16, 32, 64] {
         let img = sr.forward(
             &Tensor::randn([2, 3, r, r], opts),
-            &Tensor::randn([2, 32, r, r], opts),
+            &Tensor::randn([2, rcfg.in_channels, r, r], opts),
             &ws,
             NoiseMode::Random,
         );
@@ -419,7 +421,8 @@ fn superres_factors() {
 fn paper_preset_shapes() {
     tch::manual_seed(8);
     let vs = nn::VarStore::new(Device::Cpu);
-    let scfg = SynthesisConfig::paper();
+    let paper = Config::paper();
+    let scfg = SynthesisConfig::from(&paper);
     assert_eq!(scfg.num_ws(), 14);
     assert_eq!(
         scfg.block_resolutions()
@@ -429,10 +432,9 @@ fn paper_preset_shapes() {
         [512, 512, 512, 512, 512, 256, 128]
     );
     let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
-    let sr = SuperResolution::new(vs.root() / "superres", &SuperResolutionConfig::paper());
+    let sr = SuperResolution::new(vs.root() / "superres", &SuperResolutionConfig::from(&paper));
     let opts = (Kind::Float, Device::Cpu);
     let ws = Tensor::randn([1, 14, 512], opts);
-    let t = Instant::now();
     let planes = tch::no_grad(|| syn.forward(&ws, NoiseMode::Const));
     assert_eq!(planes.size(), [1, 96, 256, 256]);
     let img = tch::no_grad(|| {
@@ -444,31 +446,13 @@ fn paper_preset_shapes() {
         )
     });
     assert_eq!(img.size(), [1, 3, 512, 512]);
-    eprintln!(
-        "paper synthesis + super-resolution, batch 1, CPU: {:.2?}",
-        t.elapsed()
-    );
 }
 
 #[test]
 fn const_noise_is_reproducible() {
     let opts = (Kind::Float, Device::Cpu);
-    let cfg = SynthesisConfig {
-        w_dim: 16,
-        resolution: 16,
-        out_channels: 6,
-        channel_base: 256,
-        channel_max: 16,
-        bf16_blocks: 0,
-    };
-    let rcfg = SuperResolutionConfig {
-        in_channels: 6,
-        in_resolution: 16,
-        out_resolution: 32,
-        w_dim: 16,
-        channels: [8, 8],
-        bf16: false,
-    };
+    let cfg = small_synthesis(16, 256, 16, 0);
+    let rcfg = small_superres(16, 32, [8, 8], false);
     let build = || {
         let vs = nn::VarStore::new(Device::Cpu);
         let syn = Synthesis::new(vs.root() / "s", &cfg);
@@ -522,22 +506,8 @@ fn every_parameter_gets_a_gradient() {
         lr_multiplier: 0.01,
         w_avg_beta: 0.995,
     };
-    let scfg = SynthesisConfig {
-        w_dim: 16,
-        resolution: 16,
-        out_channels: 6,
-        channel_base: 256,
-        channel_max: 16,
-        bf16_blocks: 0,
-    };
-    let rcfg = SuperResolutionConfig {
-        in_channels: 6,
-        in_resolution: 8,
-        out_resolution: 32,
-        w_dim: 16,
-        channels: [8, 8],
-        bf16: false,
-    };
+    let scfg = small_synthesis(16, 256, 16, 0);
+    let rcfg = small_superres(8, 32, [8, 8], false);
     let map = Mapping::new(vs.root() / "mapping", &mcfg);
     let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
     let sr = SuperResolution::new(vs.root() / "superres", &rcfg);
@@ -574,61 +544,6 @@ fn every_parameter_gets_a_gradient() {
         );
     }
     assert_eq!(trainable, vs.trainable_variables().len());
-}
-
-/// Forward time at batch 1 on CPU, best of five:
-/// `cargo test -p avatargen --test stylegan -- --ignored --nocapture timing`
-#[test]
-#[ignore]
-fn timing_forward_cpu_batch1() {
-    tch::manual_seed(12);
-    let opts = (Kind::Float, Device::Cpu);
-    for (name, scfg, rcfg, render) in [
-        (
-            "tiny",
-            SynthesisConfig::tiny(),
-            SuperResolutionConfig::tiny(),
-            32,
-        ),
-        (
-            "paper",
-            SynthesisConfig::paper(),
-            SuperResolutionConfig::paper(),
-            128,
-        ),
-    ] {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let syn = Synthesis::new(vs.root() / "s", &scfg);
-        let sr = SuperResolution::new(vs.root() / "sr", &rcfg);
-        let ws = Tensor::randn([1, syn.num_ws(), scfg.w_dim], opts);
-        let rgb = Tensor::randn([1, 3, render, render], opts);
-        let feat = Tensor::randn([1, rcfg.in_channels, render, render], opts);
-        tch::no_grad(|| {
-            let _ = syn.forward(&ws, NoiseMode::Const);
-            let _ = sr.forward(&rgb, &feat, &ws, NoiseMode::Const);
-            // Best of five: the machine is shared, the minimum is the least disturbed run.
-            let best = |f: &dyn Fn()| {
-                (0..5)
-                    .map(|_| {
-                        let t = Instant::now();
-                        f();
-                        t.elapsed()
-                    })
-                    .min()
-                    .unwrap()
-            };
-            let ts = best(&|| {
-                let _ = syn.forward(&ws, NoiseMode::Const);
-            });
-            let tr = best(&|| {
-                let _ = sr.forward(&rgb, &feat, &ws, NoiseMode::Const);
-            });
-            println!(
-                "{name}: synthesis {ts:.2?}, super-resolution ({render}->{}) {tr:.2?}",
-                rcfg.out_resolution
-            );
-        });
-    }
 }
 
 /// Relative L2 error of `a` against the reference `b`.
@@ -689,25 +604,45 @@ fn channels_last_keeps_values_and_resampling_keeps_the_layout() {
     // now run through the channels-last code.
 }
 
+/// A synthesis network of w_dim 16 with two 3-channel planes.
+fn small_synthesis(
+    resolution: i64,
+    channel_base: i64,
+    channel_max: i64,
+    bf16_blocks: i64,
+) -> SynthesisConfig {
+    SynthesisConfig {
+        w_dim: 16,
+        resolution,
+        out_channels: 6,
+        channel_base,
+        channel_max,
+        bf16_blocks,
+    }
+}
+
+/// A super-resolution of w_dim 16 from 6 feature channels.
+fn small_superres(
+    in_resolution: i64,
+    out_resolution: i64,
+    channels: [i64; 2],
+    bf16: bool,
+) -> SuperResolutionConfig {
+    SuperResolutionConfig {
+        in_channels: 6,
+        in_resolution,
+        out_resolution,
+        w_dim: 16,
+        channels,
+        bf16,
+    }
+}
+
 /// A tiny synthesis + super-resolution pair, optionally in bfloat16, in its own store.
 fn tiny_backbone(bf16: bool) -> (nn::VarStore, Synthesis, SuperResolution) {
     let vs = nn::VarStore::new(Device::Cpu);
-    let scfg = SynthesisConfig {
-        w_dim: 16,
-        resolution: 32,
-        out_channels: 6,
-        channel_base: 512,
-        channel_max: 32,
-        bf16_blocks: if bf16 { 2 } else { 0 },
-    };
-    let rcfg = SuperResolutionConfig {
-        in_channels: 6,
-        in_resolution: 16,
-        out_resolution: 64,
-        w_dim: 16,
-        channels: [16, 8],
-        bf16,
-    };
+    let scfg = small_synthesis(32, 512, 32, if bf16 { 2 } else { 0 });
+    let rcfg = small_superres(16, 64, [16, 8], bf16);
     let syn = Synthesis::new(vs.root() / "synthesis", &scfg);
     let sr = SuperResolution::new(vs.root() / "superres", &rcfg);
     (vs, syn, sr)

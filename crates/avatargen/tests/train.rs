@@ -3,7 +3,7 @@
 
 use avatargen::config::Config;
 use avatargen::data::{synthesize, SynthOptions};
-use avatargen::train::{run, TrainOptions};
+use avatargen::training::{checkpoint, run, TrainOptions, Trainer};
 use std::path::Path;
 use tch::Device;
 
@@ -136,5 +136,45 @@ fn resume_reproduces_the_continuous_run() {
                 "step {step} {key}: {x} vs {y}"
             );
         }
+    }
+}
+
+#[test]
+fn resume_refuses_a_checkpoint_without_readable_counters() {
+    // Building trainers reseeds libtorch's generator: not while another test trains.
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.safetensors");
+    let mut trainer = Trainer::new(&micro_config(), 7, Device::Cpu).unwrap();
+    (trainer.step, trainer.images_seen) = (12, 48);
+    (trainer.adam_g.step, trainer.adam_d.step) = (12, 11);
+    trainer.save(&path, Path::new("data")).unwrap();
+    let resumed = Trainer::resume(&path, Device::Cpu).unwrap();
+    assert_eq!((resumed.step, resumed.images_seen), (12, 48));
+    assert_eq!((resumed.adam_g.step, resumed.adam_d.step), (12, 11));
+    // The same file with a counter removed, or unreadable.
+    let file = checkpoint::read(&path).unwrap();
+    for (key, value) in [
+        ("adam_steps", None),
+        ("adam_steps", Some("12")),
+        ("adam_steps", Some("12 eleven")),
+        ("step", Some("-3")),
+        ("images_seen", None),
+    ] {
+        let mut metadata = file.metadata.clone();
+        match value {
+            None => metadata.remove(key),
+            Some(v) => metadata.insert(key.to_string(), v.to_string()),
+        };
+        let broken = dir.path().join("broken.safetensors");
+        checkpoint::save(&broken, &file.tensors, &metadata).unwrap();
+        let err = Trainer::resume(&broken, Device::Cpu)
+            .err()
+            .unwrap_or_else(|| panic!("{key} = {value:?} was accepted"))
+            .to_string();
+        assert!(
+            err.contains("broken.safetensors") && err.contains(key),
+            "{key} = {value:?}: {err}"
+        );
     }
 }

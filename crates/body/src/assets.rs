@@ -44,3 +44,9 @@ pub fn asset_path(relative: &str) -> Result<PathBuf> {
 pub fn default_body_path() -> Result<PathBuf> {
     asset_path(DEFAULT_BODY)
 }
+
+/// A pose file bundled under `assets/poses/` (`t_pose`, `a_pose`, `walk`, `wave`,
+/// `contrapposto`, `squat`), by name.
+pub fn asset_pose(name: &str) -> Result<crate::BodyPose> {
+    crate::BodyPose::from_json_file(&asset_path(&format!("poses/{name}.json"))?)
+}

@@ -1,10 +1,11 @@
 //! Canonical space: the zero-shape body in the Da-pose, the inverse LBS that carries
 //! observation-space points there, and the one fixed affine map into the tri-plane box.
 
+use crate::body_model::{BodyModel, BodyOutput};
 use crate::kinematics::{inverse_skin, skin};
-use crate::model::{tensor_to_points, BodyModel, BodyOutput};
 use crate::pose::{BodyParams, BodyPose};
 use crate::skeleton::{LEFT_HIP, RIGHT_HIP};
+use crate::tensors::tensor_to_points;
 use tch::Tensor;
 
 /// Hip abduction of the Da-pose, 30 degrees.
@@ -50,14 +51,6 @@ impl CanonicalBox {
             .to_kind(x.kind())
             .to_device(x.device());
         (x - c) / self.half_extent as f64
-    }
-
-    /// Tri-plane coordinates → metres in canonical space.
-    pub fn from_box(&self, u: &Tensor) -> Tensor {
-        let c = Tensor::from_slice(&self.centre)
-            .to_kind(u.kind())
-            .to_device(u.device());
-        u * self.half_extent as f64 + c
     }
 }
 

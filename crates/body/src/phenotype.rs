@@ -2,8 +2,8 @@
 //! quadratic phenotype → shape-coefficient map the converter fitted over anny's
 //! population (see `tools/build_default_body.py`).
 
+use crate::body_model::BodyModel;
 use crate::error::{BodyError, Result};
-use crate::model::BodyModel;
 
 /// anny's six phenotypes, in the map's order.
 pub const PHENOTYPES: [&str; 6] = ["gender", "age", "muscle", "weight", "height", "proportions"];

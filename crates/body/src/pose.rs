@@ -1,4 +1,4 @@
-//! Body parameters p = (θ, β): the DESIGN.md layout, JSON pose files, batched tensors and
+//! Body parameters p = (θ, β): the layout of `docs/architecture.md`, JSON pose files, batched tensors and
 //! the left/right mirror used by flip augmentation.
 
 use crate::error::{BodyError, Result};
@@ -39,7 +39,7 @@ impl Default for BodyPose {
 }
 
 impl BodyPose {
-    /// Reads a JSON pose file holding the DESIGN.md fields by name. A missing field
+    /// Reads a JSON pose file holding the body-label fields by name. A missing field
     /// defaults to zero (scale 1); a field of the wrong length or a non-finite value is
     /// an error naming it. Nested arrays (e.g. body_pose as 23 x 3) are flattened.
     pub fn from_json_file(path: &Path) -> Result<Self> {

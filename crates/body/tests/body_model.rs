@@ -5,8 +5,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use avatargen_body::canonical::observation_to_canonical;
-use avatargen_body::model::tensor_to_vec_f32;
 use avatargen_body::skeleton::{MIRROR_JOINT, NUM_JOINTS, PARENTS};
+use avatargen_body::tensors::tensor_to_vec_f32;
 use avatargen_body::testing::{random_model, symmetric_model, write_model_npz, ModelArrays};
 use avatargen_body::{da_pose, BodyError, BodyModel, BodyParams, BodyPose, CanonicalBody};
 use rand::{Rng, SeedableRng};

@@ -1,7 +1,7 @@
 //! The bundled free default body behaves like SMPL.
 
-use avatargen_body::model::tensor_to_vec_f32;
 use avatargen_body::phenotype::{phenotype_betas, Phenotype};
+use avatargen_body::tensors::tensor_to_vec_f32;
 use avatargen_body::{BodyModel, BodyParams, BodyPose};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,12 +1,12 @@
 //! The `avatargen` command line: parses flags and calls the library.
 
-use anyhow::{bail, Context, Result};
-use avatargen::image_io::{grid, write_png};
-use avatargen::preview::{render_views, PreviewSettings, SKIN_COLOUR};
-use avatargen_body::{BodyModel, BodyParams, BodyPose};
+use anyhow::{Context, Result};
+use avatargen::apps;
+use avatargen::config::Config;
+use avatargen::model::LoadedGenerator;
+use avatargen_body::BodyPose;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
-use tch::{Device, Kind};
 
 mod data;
 
@@ -142,7 +142,7 @@ enum BenchWhat {
 /// Where the generator comes from.
 #[derive(clap::Args)]
 struct ModelSource {
-    /// A checkpoint written by `avatargen train` (or `GeneratorModel::save`).
+    /// A checkpoint written by `avatargen train` (or `LoadedGenerator::save`).
     #[arg(long, required_unless_present = "random_init")]
     checkpoint: Option<PathBuf>,
     /// Untrained weights of --config instead of a checkpoint (for trying the pipeline).
@@ -154,15 +154,11 @@ struct ModelSource {
 }
 
 impl ModelSource {
-    fn load(&self) -> Result<avatargen::model::GeneratorModel> {
+    fn load(&self) -> Result<LoadedGenerator> {
         let device = tch::Device::cuda_if_available();
         match &self.checkpoint {
-            Some(path) => avatargen::model::GeneratorModel::load(path, device),
-            None => avatargen::model::GeneratorModel::random_init(
-                &avatargen::config::Config::named(&self.config)?,
-                0,
-                device,
-            ),
+            Some(path) => LoadedGenerator::load(path, device),
+            None => LoadedGenerator::random_init(&Config::named(&self.config)?, 0, device),
         }
     }
 }
@@ -212,7 +208,7 @@ struct MeshArgs {
 fn pose_or_a_pose(path: &Option<PathBuf>) -> Result<BodyPose> {
     match path {
         Some(p) => Ok(BodyPose::from_json_file(p)?),
-        None => avatargen::demo::load_asset_pose("a_pose"),
+        None => Ok(avatargen_body::assets::asset_pose("a_pose")?),
     }
 }
 
@@ -238,33 +234,55 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Body(args) => body(args),
+        Command::Body(args) => {
+            let written = apps::body::run(&apps::body::BodyRequest {
+                model: args.model,
+                pose: args.pose,
+                betas: args.betas,
+                phenotype: args.phenotype,
+                views: args.views,
+                resolution: args.resolution,
+                out: args.out,
+            })?;
+            match written.views {
+                0 => eprintln!("wrote {}", written.out.display()),
+                n => eprintln!("wrote {} (body.glb, {n} views)", written.out.display()),
+            }
+            Ok(())
+        }
         Command::Generate(args) => {
             let model = args.model.load()?;
-            let request = avatargen::generate::GenerateRequest {
-                seeds: avatargen::generate::parse_seeds(&args.seeds)?,
+            let request = apps::generate::GenerateRequest {
+                seeds: apps::generate::parse_seeds(&args.seeds)?,
                 views: args.views,
                 pose: pose_or_a_pose(&args.pose)?,
                 truncation: args.truncation,
                 gif_frames: args.gif_frames,
                 out: args.out,
             };
-            avatargen::generate::run(&model, &request)
+            let grid = apps::generate::run(&model, &request)?;
+            eprintln!(
+                "wrote {} ({} seeds x {} views{})",
+                grid.display(),
+                request.seeds.len(),
+                request.views.max(1),
+                if request.gif_frames > 0 {
+                    ", turntable GIFs"
+                } else {
+                    ""
+                }
+            );
+            Ok(())
         }
         Command::Mesh(args) => {
             let model = args.model.load()?;
             let space = if args.canonical {
-                avatargen::mesh_export::MeshSpace::Canonical
+                apps::mesh::MeshSpace::Canonical
             } else {
-                avatargen::mesh_export::MeshSpace::Posed(pose_or_a_pose(&args.pose)?)
+                apps::mesh::MeshSpace::Posed(pose_or_a_pose(&args.pose)?)
             };
-            let mesh = avatargen::mesh_export::extract(
-                &model,
-                args.seed,
-                &space,
-                args.resolution,
-                args.truncation,
-            )?;
+            let mesh =
+                apps::mesh::extract(&model, args.seed, &space, args.resolution, args.truncation)?;
             avatargen_geometry::io::write_mesh(&args.out, &mesh)
                 .with_context(|| format!("cannot write {}", args.out.display()))?;
             eprintln!(
@@ -275,64 +293,13 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
-        Command::Bench { what } => match what {
-            BenchWhat::Generator { repeats, full } => {
-                let device = tch::Device::cuda_if_available();
-                let paper_at_128 = avatargen::bench::paper_at_128();
-                let mut configs = vec![
-                    avatargen::config::Config::tiny(),
-                    avatargen::bench::all_float32(&paper_at_128),
-                    avatargen::bench::without_culling(&paper_at_128),
-                    paper_at_128,
-                ];
-                if full {
-                    configs.push(avatargen::config::Config::paper());
-                }
-                let mut rows = Vec::new();
-                for config in &configs {
-                    eprintln!("timing {} ...", config.name);
-                    rows.push(avatargen::bench::bench_generator(config, repeats, device)?);
-                }
-                println!("generator, batch 1, on {device:?} (medians of {repeats}):");
-                avatargen::bench::print_generator_table(&rows);
-                Ok(())
-            }
-            BenchWhat::Training {
-                config,
-                batch,
-                steps,
-            } => {
-                let device = tch::Device::cuda_if_available();
-                let config = avatargen::config::Config::named(&config)?;
-                eprintln!("timing {} training steps of {} ...", steps + 1, config.name);
-                let row = avatargen::bench::bench_training(&config, batch, steps, device)?;
-                println!("training on {device:?}:");
-                avatargen::bench::print_training_table(&[row]);
-                Ok(())
-            }
-            BenchWhat::Geometry { points } => {
-                let rows = avatargen::bench_geometry::run(points)?;
-                avatargen::bench_geometry::print_table(&rows);
-                Ok(())
-            }
-            BenchWhat::Data => {
-                let options = avatargen::data::BenchOptions::default();
-                for row in avatargen::data::bench_loader(&options)? {
-                    println!(
-                        "{}²: {:.0} images/s batched ({} workers, batch {}), {:.0} images/s decoded on one thread",
-                        row.resolution, row.images_per_second, row.workers, row.batch_size, row.decode_per_second_one_thread
-                    );
-                }
-                Ok(())
-            }
-        },
+        Command::Bench { what } => bench(what),
         Command::Data { command } => data::run(command),
         Command::Train(args) => {
-            let config = avatargen::config::Config::named(&args.config)?;
-            let options = avatargen::train::TrainOptions {
+            let options = avatargen::training::TrainOptions {
                 data: args.data,
                 out: args.out,
-                config,
+                config: Config::named(&args.config)?,
                 kimg: args.kimg,
                 minutes: args.minutes,
                 resume: args.resume,
@@ -340,7 +307,7 @@ fn main() -> Result<()> {
                 device: tch::Device::cuda_if_available(),
                 progress: true,
             };
-            avatargen::train::run(&options)?;
+            avatargen::training::run(&options)?;
             eprintln!("wrote {}", options.out.display());
             Ok(())
         }
@@ -352,72 +319,66 @@ fn main() -> Result<()> {
             body_only,
         } => {
             if body_only {
-                avatargen::demo::run_body_demo(&out, 6, 192)
-            } else {
-                avatargen::demo::run_demo(&avatargen::demo::DemoOptions {
-                    out,
-                    minutes,
-                    images,
-                    resolution,
-                    seed: 0,
-                })
+                apps::demo::run_body_demo(&out, 6, 192)?;
+                eprintln!("wrote {}", out.join("index.html").display());
+                return Ok(());
             }
+            let summary = apps::demo::run_demo(&apps::demo::DemoOptions {
+                out,
+                minutes,
+                images,
+                resolution,
+                seed: 0,
+            })?;
+            let (b, a) = (&summary.before, &summary.after);
+            eprintln!(
+                "wrote {} (mask IoU {:.3} → {:.3}, colour distance {:.3} → {:.3})",
+                summary.index.display(),
+                b.mask_iou,
+                a.mask_iou,
+                b.colour_distance,
+                a.colour_distance
+            );
+            Ok(())
         }
     }
 }
 
-fn body(args: BodyArgs) -> Result<()> {
-    let model = BodyModel::load_named(&args.model)?;
-    let mut pose = match &args.pose {
-        Some(path) => BodyPose::from_json_file(path)?,
-        None => BodyPose::default(),
-    };
-    if let Some(betas) = args.betas {
-        if let Some(bad) = betas.iter().find(|b| !b.is_finite()) {
-            bail!("--betas: {bad} is not a finite number");
+fn bench(what: BenchWhat) -> Result<()> {
+    let device = tch::Device::cuda_if_available();
+    match what {
+        BenchWhat::Generator { repeats, full } => {
+            let mut rows = Vec::new();
+            for config in apps::bench::generator::generator_configs(full) {
+                eprintln!("timing {} ...", config.name);
+                rows.push(apps::bench::generator::bench_generator(
+                    &config, repeats, device,
+                )?);
+            }
+            println!("generator, batch 1, on {device:?} (medians of {repeats}):");
+            print!("{}", apps::bench::generator::generator_table(&rows));
         }
-        pose.betas = betas;
+        BenchWhat::Training {
+            config,
+            batch,
+            steps,
+        } => {
+            let config = Config::named(&config)?;
+            eprintln!("timing {} training steps of {} ...", steps + 2, config.name);
+            let row = apps::bench::training::bench_training(&config, batch, steps, device)?;
+            println!("training on {device:?}:");
+            print!("{}", apps::bench::training::training_table(&[row]));
+        }
+        BenchWhat::Geometry { points } => {
+            let rows = apps::bench::geometry::run(points)?;
+            print!("{}", apps::bench::geometry::table(&rows));
+        }
+        BenchWhat::Data => {
+            let options = apps::bench::data::BenchOptions::default();
+            for row in apps::bench::data::bench_loader(&options)? {
+                println!("{}", row.line());
+            }
+        }
     }
-    if let Some(spec) = &args.phenotype {
-        let phenotype = avatargen_body::phenotype::Phenotype::parse(spec)?;
-        pose.betas = avatargen_body::phenotype::phenotype_betas(&model, &phenotype)?;
-    }
-    let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
-    let output = model.forward(&params);
-    let mut mesh = model.mesh(&output.vertices, 0)?;
-    mesh.compute_normals();
-    let is_mesh_file = matches!(
-        args.out.extension().and_then(|e| e.to_str()),
-        Some("obj" | "ply" | "glb")
-    );
-    if is_mesh_file {
-        avatargen_geometry::io::write_mesh(&args.out, &mesh)
-            .with_context(|| format!("cannot write {}", args.out.display()))?;
-        eprintln!("wrote {}", args.out.display());
-        return Ok(());
-    }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let colours = vec![SKIN_COLOUR; mesh.positions.len()];
-    let mut coloured = mesh.clone();
-    coloured.colors = Some(colours.clone());
-    avatargen_geometry::io::write_mesh(args.out.join("body.glb"), &coloured)?;
-    let settings = PreviewSettings {
-        resolution: args.resolution,
-        ..PreviewSettings::default()
-    };
-    let views = render_views(&mesh, &colours, args.views.max(1), &settings)?;
-    for (i, view) in views.iter().enumerate() {
-        write_png(&args.out.join(format!("view_{i:02}.png")), view)?;
-    }
-    write_png(
-        &args.out.join("views.png"),
-        &grid(&views, views.len(), 4, [255, 255, 255])?,
-    )?;
-    eprintln!(
-        "wrote {} (body.glb, {} views)",
-        args.out.display(),
-        views.len()
-    );
     Ok(())
 }

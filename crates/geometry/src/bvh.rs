@@ -20,12 +20,8 @@
 //! triangles go to the smallest mesh index, so neither order nor start can change an
 //! answer.
 //!
-//! Measured with `cargo bench -p avatargen-geometry` on the body-like test mesh (20 480
-//! triangles) on the project's 2-core machine while other builds kept about one core
-//! busy: a rebuild takes 1.0–1.5 ms and a fresh build 1.4–2.1 ms (before this layout,
-//! 1.4–2.2 and 2.0–2.3 ms); on one thread a rebuild takes 1.17 ms at best (1.43 before).
-//! The median selections are half of a build. Hybrid signed distances for points within
-//! 15 cm run at 0.72–0.95 M queries/s (0.39–0.67 before).
+//! The median selections are half of a build; `cargo bench -p avatargen-geometry` and
+//! `avatargen bench geometry` measure builds and queries.
 //!
 //! Submodules: `boxtree` (the tree shared with the k-d tree), `triangle` (per-triangle
 //! primitives), `topology`, `winding` (fast winding numbers), `sign` (signed distance),

@@ -13,10 +13,7 @@
 //! each search by the distance to the previous query's neighbours (k distinct points, so
 //! the farthest of them bounds the k-th distance; points at exactly the bound are still
 //! taken, so ties resolve as in a single query). For k = 1 two queries are searched in
-//! turns so that their latency chains overlap. On the body-like mesh (10 272 vertices,
-//! points within 15 cm) that took k = 1 from 1.8–3.0 to 2.5–3.0 M queries/s on the
-//! project's 2-core machine while other builds kept about one core busy, and from 2.0
-//! to 2.9 M/s at best on one thread.
+//! turns so that their latency chains overlap.
 //!
 //! # Result order and ties
 //!

@@ -2,7 +2,7 @@
 //! does badly (nearest vertices, closest points and signs on triangle meshes, marching
 //! cubes, rasterising) plus mesh files. Pure Rust with `rayon`; no torch.
 //!
-//! Conventions follow `DESIGN.md`: metres, right-handed, Y up; cameras are cam-to-world
+//! Conventions follow `docs/architecture.md`: metres, right-handed, Y up; cameras are cam-to-world
 //! 4x4 matrices with OpenCV axes (x right, y down, z forward) and intrinsics normalised by
 //! the image size.
 

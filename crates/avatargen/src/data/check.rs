@@ -6,7 +6,7 @@
 use super::dataset::{Dataset, OpenOptions};
 use super::posed::{outline, pose_labels, silhouette_mask};
 use super::sampler::{view_yaw, yaw_bin};
-use crate::image_io::{grid, write_png, RgbImage};
+use crate::io::images::{grid, write_png, RgbImage};
 use anyhow::Result;
 use avatargen_body::skeleton::{JOINT_NAMES, NUM_JOINTS, PARENTS};
 use avatargen_body::BodyModel;

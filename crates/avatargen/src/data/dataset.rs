@@ -9,7 +9,7 @@ use super::decode::{decode_image, image_size};
 use super::error::{DataError, EntryError, Problem};
 use super::folder::{Source, SourceReader, LABELS_FILE};
 use super::labels::{parse_dataset_json, Label, AG3D_LABEL_LEN};
-use crate::image_io::RgbImage;
+use crate::io::images::RgbImage;
 use rayon::prelude::*;
 use std::collections::{HashMap, HashSet};
 use std::path::Path;

@@ -1,7 +1,7 @@
 //! Image decoding from bytes (PNG or JPEG, told apart by their signatures, not by the
 //! file name): full decodes to 8-bit RGB, and header-only size reads for quick checks.
 
-use crate::image_io::RgbImage;
+use crate::io::images::RgbImage;
 use std::io::Cursor;
 
 const PNG_SIGNATURE: &[u8] = &[0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];

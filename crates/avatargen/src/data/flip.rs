@@ -18,10 +18,11 @@
 //! symmetric model is symmetric.
 
 use super::labels::Label;
-use crate::image_io::RgbImage;
+use crate::io::images::RgbImage;
+use avatargen_geometry::camera::LABEL_LEN as CAMERA_LABEL_LEN;
 
 /// The 25-float camera label of the mirrored camera (see the module documentation).
-pub fn mirror_camera(camera: &[f32; 25]) -> [f32; 25] {
+pub fn mirror_camera(camera: &[f32; CAMERA_LABEL_LEN]) -> [f32; CAMERA_LABEL_LEN] {
     let sign = [-1.0f32, 1.0, 1.0, 1.0];
     let mut out = *camera;
     for r in 0..4 {

@@ -1,7 +1,7 @@
 //! Labels: the pure layer between `dataset.json` floats and typed camera + body labels.
 //!
 //! `dataset.json` is EG3D's: `{"labels": [["images/00000000.png", [floats]], ...]}`.
-//! Two float layouts are read (DESIGN.md):
+//! Two float layouts are read (`docs/architecture.md`, labels):
 //!
 //! | layout | floats | order |
 //! |---|---|---|
@@ -14,7 +14,7 @@
 //! here so that the error names the entry and field instead of a byte offset.
 
 use super::error::{DataError, EntryError, Problem};
-use crate::atomic::write_atomic;
+use crate::io::atomic::write_atomic;
 use avatargen_body::pose::{BODY_POSE_LEN, BODY_VECTOR_LEN, LABEL_BETAS};
 use avatargen_body::skeleton::JOINT_NAMES;
 use avatargen_body::BodyPose;

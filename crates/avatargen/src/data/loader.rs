@@ -12,8 +12,9 @@ use super::dataset::Dataset;
 use super::error::DataError;
 use super::flip::mirror_camera;
 use super::sampler::{rebalance_weights, view_yaw, Schedule, ScheduleCursor, YawRebalance};
-use crate::image_io::RgbImage;
+use crate::io::images::RgbImage;
 use avatargen_body::pose::BODY_VECTOR_LEN;
+use avatargen_geometry::camera::LABEL_LEN as CAMERA_LABEL_LEN;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Arc;
@@ -193,7 +194,7 @@ impl Worker {
         // exactly `len` elements; nothing else refers to its storage until it is
         // returned, after the last use of `pixels`.
         let pixels = unsafe { std::slice::from_raw_parts_mut(images.data_ptr() as *mut f32, len) };
-        let mut cameras = Vec::with_capacity(b * 25);
+        let mut cameras = Vec::with_capacity(b * CAMERA_LABEL_LEN);
         let mut bodies = Vec::with_capacity(b * BODY_VECTOR_LEN);
         let mut indices = Vec::with_capacity(b);
         let mut flipped = Vec::with_capacity(b);
@@ -218,7 +219,7 @@ impl Worker {
         }
         Ok(Batch {
             images,
-            cameras: Tensor::from_slice(&cameras).view([bi, 25]),
+            cameras: Tensor::from_slice(&cameras).view([bi, CAMERA_LABEL_LEN as i64]),
             bodies: Tensor::from_slice(&bodies).view([bi, BODY_VECTOR_LEN as i64]),
             indices,
             flipped,

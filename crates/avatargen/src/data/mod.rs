@@ -9,11 +9,10 @@
 //! - [`loader`], [`sampler`], [`flip`]: background-decoded batches in a seeded order, with
 //!   flip augmentation and yaw rebalancing;
 //! - [`synth`]: `avatargen data synth`; [`check`]: `avatargen data check`;
-//!   [`bench`]: `avatargen bench data`; [`posed`]: posing a label's body for overlays.
+//!   [`posed`]: posing a label's body for overlays and silhouettes.
 //!
-//! Decisions where the paper and DESIGN.md are silent are stated in each file's header.
+//! Decisions where the paper and `docs/architecture.md` are silent are stated in each file's header.
 
-pub mod bench;
 pub mod check;
 pub mod dataset;
 pub mod decode;
@@ -26,7 +25,6 @@ pub mod posed;
 pub mod sampler;
 pub mod synth;
 
-pub use bench::{bench_loader, BenchOptions, LoaderThroughput};
 pub use check::{check_dataset, CheckOptions, CheckReport};
 pub use dataset::{Dataset, Entry, OpenOptions};
 pub use error::{DataError, EntryError, Problem};

@@ -4,7 +4,7 @@
 
 use super::labels::Label;
 use anyhow::Result;
-use avatargen_body::model::tensor_to_points;
+use avatargen_body::tensors::tensor_to_points;
 use avatargen_body::{BodyModel, BodyParams, BodyPose};
 use avatargen_geometry::camera::Camera;
 use avatargen_geometry::raster::{rasterize, RasterOptions};
@@ -40,19 +40,6 @@ pub fn pose_bodies(model: &BodyModel, bodies: &[BodyPose]) -> Result<Vec<PosedBo
 pub fn pose_labels(model: &BodyModel, labels: &[&Label]) -> Result<Vec<PosedBody>> {
     let bodies: Vec<BodyPose> = labels.iter().map(|l| l.body.clone()).collect();
     pose_bodies(model, &bodies)
-}
-
-/// Pixel coordinates and depth of `points` on a `resolution`² image (`None` behind the
-/// camera).
-pub fn project_points(
-    camera: &Camera,
-    points: &[[f32; 3]],
-    resolution: usize,
-) -> Vec<Option<(f32, f32, f32)>> {
-    points
-        .iter()
-        .map(|&p| camera.project(p, resolution, resolution))
-        .collect()
 }
 
 /// Binary silhouette (1 where a pixel centre is covered) of `mesh`.

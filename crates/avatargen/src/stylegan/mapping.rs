@@ -22,28 +22,6 @@ pub struct MappingConfig {
 }
 
 impl MappingConfig {
-    pub fn tiny() -> Self {
-        MappingConfig {
-            z_dim: 128,
-            c_dim: 25,
-            w_dim: 128,
-            num_layers: 2,
-            lr_multiplier: 0.01,
-            w_avg_beta: 0.995,
-        }
-    }
-
-    pub fn paper() -> Self {
-        MappingConfig {
-            z_dim: 512,
-            c_dim: 25,
-            w_dim: 512,
-            num_layers: 8,
-            lr_multiplier: 0.01,
-            w_avg_beta: 0.995,
-        }
-    }
-
     pub fn validate(&self) -> Result<()> {
         if self.z_dim < 0 || self.c_dim < 0 || self.z_dim + self.c_dim == 0 {
             bail!(

@@ -25,30 +25,6 @@ pub struct SynthesisConfig {
 }
 
 impl SynthesisConfig {
-    /// 64^2 x 48 tri-plane (3 x 16) with narrow layers, for CPU tests and the demo.
-    pub fn tiny() -> Self {
-        SynthesisConfig {
-            w_dim: 128,
-            resolution: 64,
-            out_channels: 48,
-            channel_base: 4096,
-            channel_max: 128,
-            bf16_blocks: 0,
-        }
-    }
-
-    /// The paper's 256^2 x 96 tri-plane with EG3D's widths.
-    pub fn paper() -> Self {
-        SynthesisConfig {
-            w_dim: 512,
-            resolution: 256,
-            out_channels: 96,
-            channel_base: 32768,
-            channel_max: 512,
-            bf16_blocks: 4,
-        }
-    }
-
     pub fn validate(&self) -> Result<()> {
         let r = self.resolution;
         if r < 4 || (r & (r - 1)) != 0 {

@@ -36,9 +36,7 @@
 //! pseudo-normal sign is wrong for ~5% of the points (its ellipsoids overlap far more
 //! than a body's armpits), the hybrid and winding-number signs for none of 2000 checked
 //! against the exact winding number; the hybrid runs at the pseudo-normal's speed and
-//! about 5 times the winding number's (0.72–0.95 M, 0.63–0.73 M and 0.14–0.17 M
-//! queries/s of 50k points on the project's 2-core machine while other builds ran on
-//! it), hence the default.
+//! several times the winding number's (`avatargen bench geometry`), hence the default.
 //!
 //! Points exactly on the surface (distance 0) may get either sign.
 

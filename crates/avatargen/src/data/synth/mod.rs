@@ -31,12 +31,12 @@ pub mod pose_sampler;
 pub mod rotation;
 
 use super::labels::{write_dataset_json, Label};
-use crate::atomic::{write_atomic, write_atomic_with};
-use crate::image_io::{write_gray_png, write_png, RgbImage};
+use crate::io::atomic::{write_atomic, write_atomic_with};
+use crate::io::images::{write_gray_png, write_png, RgbImage};
 use anyhow::{bail, Context, Result};
-use avatargen_body::model::{tensor_to_points, tensor_to_vec_f32};
 use avatargen_body::phenotype::{phenotype_betas, Phenotype};
 use avatargen_body::skeleton::JOINT_NAMES;
+use avatargen_body::tensors::{tensor_to_points, tensor_to_vec_f32};
 use avatargen_body::{BodyModel, BodyParams, BodyPose};
 use avatargen_geometry::camera::Camera;
 use avatargen_geometry::raster::{rasterize, shade_lambert, LambertOptions, RasterOptions};

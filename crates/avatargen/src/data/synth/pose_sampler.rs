@@ -1,7 +1,7 @@
 //! Poses a fashion photo shows: standing variants, contrapposto, walking, arm motions.
 //!
 //! Poses are built from elementary rotations in the SMPL rest frame (T-pose, joint frames
-//! world-aligned; DESIGN.md axes), written for the left side and mirrored for the right
+//! world-aligned; axes of docs/architecture.md), written for the left side and mirrored for the right
 //! (`M R M`, `M = diag(−1, 1, 1)`):
 //!
 //! - shoulder `Rx(−forward) · Rz(−down) · Rx(twist)`: `down` lowers the arm from the

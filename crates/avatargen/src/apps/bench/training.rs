@@ -1,0 +1,125 @@
+//! `avatargen bench training`: seconds per thousand training images with the lazy R1
+//! amortised, the generator's and discriminator's halves of a step, and peak memory.
+
+use super::median;
+use crate::apps::cameras::portrait_camera;
+use crate::config::Config;
+use crate::model::PosedBodies;
+use crate::training::Trainer;
+use anyhow::Result;
+use avatargen_body::assets::asset_pose;
+use avatargen_geometry::camera::LABEL_LEN as CAMERA_LABEL_LEN;
+use std::time::{Duration, Instant};
+use tch::{Device, Kind, Tensor};
+
+/// Training throughput of one config: seconds per thousand images, amortised over the
+/// lazy R1 interval, and the process's peak resident memory.
+#[derive(Debug, Clone)]
+pub struct TrainingBench {
+    pub name: String,
+    pub batch_size: usize,
+    /// A step without R1 (median).
+    pub plain_step: Duration,
+    /// A step with the lazy R1 penalty.
+    pub r1_step: Duration,
+    pub sec_per_kimg: f64,
+    /// The generator's and the discriminator's halves of a step without R1.
+    pub generator_half: Duration,
+    pub discriminator_half: Duration,
+    /// Peak resident set of the process (Linux `VmHWM`), bytes; None elsewhere.
+    pub peak_memory: Option<u64>,
+}
+
+/// Times `steps` training steps of `config` at `batch_size` on random images labelled
+/// with the walk pose and portrait cameras (content does not change the cost): a warm-up
+/// step, `steps` steps without R1 (median), and one with it.
+pub fn bench_training(
+    config: &Config,
+    batch_size: usize,
+    steps: usize,
+    device: Device,
+) -> Result<TrainingBench> {
+    let mut config = config.clone();
+    config.train.batch_size = batch_size;
+    let mut trainer = Trainer::new(&config, 0, device)?;
+    let pose = asset_pose("walk")?;
+    let one_body = Tensor::from_slice(&pose.to_vector()).view([1, -1]);
+    let bodies = one_body.repeat([batch_size as i64, 1]);
+    let posed = PosedBodies::new(&trainer.context, &one_body.to_device(device))?;
+    let cameras: Vec<f32> = (0..batch_size)
+        .map(|i| portrait_camera(posed.bounds[0], 0.3 * i as f32).map(|c| c.to_label()))
+        .collect::<Result<Vec<_>>>()?
+        .concat();
+    let cameras = Tensor::from_slice(&cameras).view([batch_size as i64, CAMERA_LABEL_LEN as i64]);
+    let r = config.generator.image_resolution as i64;
+    let images = Tensor::rand([batch_size as i64, 3, r, r], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+    let interval = config.loss.r1_interval.max(1) as u64;
+    let mut time_step = |step: u64| -> Result<(Duration, (f64, f64))> {
+        // The step counter decides whether the lazy R1 runs; nothing else reads it here.
+        trainer.step = step;
+        let started = Instant::now();
+        let metrics = trainer.train_step(&images, &cameras, &bodies)?;
+        let split = (metrics.seconds_generator, metrics.seconds_discriminator);
+        Ok((started.elapsed(), split))
+    };
+    // A warm-up step without R1 (allocator, oneDNN kernels), then the timed ones.
+    time_step(1)?;
+    let mut plain = Vec::new();
+    let mut splits = Vec::new();
+    for i in 0..steps.max(1) {
+        let (elapsed, split) = time_step(2 + (i as u64 % (interval - 1).max(1)))?;
+        plain.push(elapsed);
+        splits.push(split);
+    }
+    let (r1_step, _) = time_step(interval)?;
+    splits.sort_by(|a, b| (a.0 + a.1).total_cmp(&(b.0 + b.1)));
+    let (generator_half, discriminator_half) = splits[splits.len() / 2];
+    let plain_step = median(plain);
+    let interval = interval as f64;
+    let per_step = (plain_step.as_secs_f64() * (interval - 1.0) + r1_step.as_secs_f64()) / interval;
+    Ok(TrainingBench {
+        name: config.name.clone(),
+        batch_size,
+        plain_step,
+        r1_step,
+        sec_per_kimg: per_step * 1000.0 / batch_size as f64,
+        generator_half: Duration::from_secs_f64(generator_half),
+        discriminator_half: Duration::from_secs_f64(discriminator_half),
+        peak_memory: peak_resident_memory(),
+    })
+}
+
+/// Peak resident memory of this process from `/proc/self/status` (Linux only).
+pub fn peak_resident_memory() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// The rows as an aligned table.
+pub fn training_table(rows: &[TrainingBench]) -> String {
+    use std::fmt::Write;
+    let mut out = format!(
+        "{:<10} {:>6} {:>12} {:>8} {:>8} {:>12} {:>12} {:>10}\n",
+        "config", "batch", "step s", "G s", "D s", "R1 step s", "sec/kimg", "peak RSS"
+    );
+    for r in rows {
+        let memory = r.peak_memory.map_or("-".to_string(), |b| {
+            format!("{:.1} GiB", b as f64 / (1u64 << 30) as f64)
+        });
+        let _ = writeln!(
+            out,
+            "{:<10} {:>6} {:>12.3} {:>8.3} {:>8.3} {:>12.3} {:>12.0} {:>10}",
+            r.name,
+            r.batch_size,
+            r.plain_step.as_secs_f64(),
+            r.generator_half.as_secs_f64(),
+            r.discriminator_half.as_secs_f64(),
+            r.r1_step.as_secs_f64(),
+            r.sec_per_kimg,
+            memory
+        );
+    }
+    out
+}

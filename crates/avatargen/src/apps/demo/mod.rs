@@ -1,0 +1,239 @@
+//! `avatargen demo`: what `make demo` shows. It synthesises a small dataset, trains the
+//! `tiny` config for a bounded time, then renders avatars from many views, in new poses
+//! and shapes, extracts a mesh, and writes `index.html` ([`report`]) with the curves
+//! and the before / after measures. [`run_body_demo`] shows the bundled default body on
+//! its own.
+
+pub mod report;
+
+use super::body::{body_view, body_views, posed_mesh};
+use super::cameras::turntable_cameras;
+use super::preview::PreviewSettings;
+use crate::config::Config;
+use crate::data::{synthesize, Dataset, OpenOptions, SynthOptions};
+use crate::evaluation::evaluate;
+use crate::io::atomic::write_atomic;
+use crate::io::images::{grid, images_from_tensor, write_gif, write_png};
+use crate::model::{GenerateOptions, LoadedGenerator};
+use crate::training::{self, TrainOptions, Trainer};
+use anyhow::{Context, Result};
+use avatargen_body::assets::asset_pose;
+use avatargen_body::{BodyModel, BodyPose};
+use indicatif::{ProgressBar, ProgressStyle};
+use report::{body_html, demo_html, DemoReport};
+use std::path::{Path, PathBuf};
+
+/// The pose files under `assets/poses/` the demo shows, in order.
+pub const DEMO_POSES: [&str; 6] = ["t_pose", "a_pose", "walk", "wave", "contrapposto", "squat"];
+
+/// Renders the default body into `out`: `poses.png` (rows poses, columns views),
+/// `shapes.png` (first shape coefficients at ±2), `turntable.gif`, and `index.html`.
+pub fn run_body_demo(out: &Path, views: usize, resolution: usize) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let model = BodyModel::load_named("default")?;
+    let settings = PreviewSettings {
+        resolution,
+        ..PreviewSettings::default()
+    };
+    let bar = ProgressBar::new((DEMO_POSES.len() * views + 4 * 2 + 24) as u64).with_style(
+        ProgressStyle::with_template("{msg:12} {bar:40} {pos}/{len} [{elapsed}]")?,
+    );
+    bar.set_message("poses");
+    let mut tiles = Vec::new();
+    for name in DEMO_POSES {
+        let mesh = posed_mesh(&model, &asset_pose(name)?)?;
+        tiles.extend(body_views(&mesh, views, &settings)?);
+        bar.inc(views as u64);
+    }
+    write_png(
+        &out.join("poses.png"),
+        &grid(&tiles, views, 4, [255, 255, 255])?,
+    )?;
+    bar.set_message("shapes");
+    let mut shape_tiles = Vec::new();
+    for coefficient in 0..4.min(model.num_betas()) {
+        for value in [-2.0f32, 2.0] {
+            let mut pose = asset_pose("a_pose")?;
+            pose.betas = vec![0.0; model.num_betas()];
+            pose.betas[coefficient] = value;
+            shape_tiles.push(body_view(&posed_mesh(&model, &pose)?, 0.0, &settings)?);
+            bar.inc(1);
+        }
+    }
+    write_png(
+        &out.join("shapes.png"),
+        &grid(&shape_tiles, 2, 4, [255, 255, 255])?,
+    )?;
+    bar.set_message("turntable");
+    let mesh = posed_mesh(&model, &asset_pose("contrapposto")?)?;
+    let frames = (0..24)
+        .map(|i| {
+            bar.inc(1);
+            body_view(&mesh, i as f32 / 24.0 * std::f32::consts::TAU, &settings)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    write_gif(&out.join("turntable.gif"), &frames, 80)?;
+    bar.finish_and_clear();
+    write_atomic(&out.join("index.html"), body_html(views).as_bytes())?;
+    Ok(())
+}
+
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    pub out: PathBuf,
+    /// Wall-clock budget of the training, minutes.
+    pub minutes: f64,
+    pub images: usize,
+    pub resolution: usize,
+    pub seed: u64,
+}
+
+/// What the demo measured, for the caller to report.
+#[derive(Debug, Clone)]
+pub struct DemoSummary {
+    pub index: PathBuf,
+    pub before: crate::evaluation::Evaluation,
+    pub after: crate::evaluation::Evaluation,
+}
+
+/// The whole demo (see the module notes).
+pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
+    let out = &options.out;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let device = tch::Device::cuda_if_available();
+    let steps = ProgressBar::new(5).with_style(ProgressStyle::with_template(
+        "demo {pos}/{len} {msg} [{elapsed}]",
+    )?);
+    let data = out.join("data");
+    steps.set_message(format!(
+        "synthesising {} images at {}²",
+        options.images, options.resolution
+    ));
+    synthesize(&SynthOptions {
+        out: data.clone(),
+        count: options.images,
+        resolution: options.resolution,
+        seed: options.seed,
+        overwrite: true,
+        ..SynthOptions::default()
+    })?;
+    let mut config = Config::tiny();
+    config.generator.image_resolution = options.resolution;
+    let dataset = Dataset::open(&data, &OpenOptions::default())?;
+    let untrained = Trainer::new(&config, options.seed, device)?;
+    let before = evaluate(&untrained.ema, &untrained.context, &dataset, 8, device)?;
+    drop(untrained);
+    steps.inc(1);
+    steps.set_message(format!(
+        "training the tiny config for {:.1} minutes",
+        options.minutes
+    ));
+    let run_dir = out.join("run");
+    if run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir)
+            .with_context(|| format!("cannot clear {}", run_dir.display()))?;
+    }
+    let trainer = training::run(&TrainOptions {
+        data: data.clone(),
+        out: run_dir.clone(),
+        config,
+        kimg: 1e6,
+        minutes: Some(options.minutes),
+        resume: false,
+        seed: options.seed,
+        device,
+        progress: true,
+    })?;
+    let after = evaluate(&trainer.ema, &trainer.context, &dataset, 8, device)?;
+    drop(trainer);
+    steps.inc(1);
+    steps.set_message("rendering avatars");
+    let model = LoadedGenerator::load(&run_dir.join(training::CHECKPOINT_FILE), device)?;
+    let a_pose = asset_pose("a_pose")?;
+    super::generate::run(
+        &model,
+        &super::generate::GenerateRequest {
+            seeds: (0..6).collect(),
+            views: 6,
+            pose: a_pose.clone(),
+            truncation: 0.7,
+            gif_frames: 24,
+            out: out.join("avatars"),
+        },
+    )?;
+    reposing_gif(&model, &out.join("reposing.gif"))?;
+    shapes_grid(&model, &a_pose, &out.join("avatar_shapes.png"))?;
+    steps.inc(1);
+    steps.set_message("extracting a mesh");
+    let mesh = super::mesh::extract(&model, 0, &super::mesh::MeshSpace::Posed(a_pose), 128, 0.7)?;
+    avatargen_geometry::io::write_mesh(out.join("avatar.glb"), &mesh)?;
+    steps.inc(1);
+    steps.set_message("the default body and the report");
+    run_body_demo(&out.join("body"), 6, 160)?;
+    let measures = serde_json::json!({"before": before, "after": after});
+    write_atomic(
+        &out.join("measures.json"),
+        serde_json::to_string_pretty(&measures)?.as_bytes(),
+    )?;
+    let html = demo_html(&DemoReport {
+        images: options.images,
+        resolution: options.resolution,
+        minutes: options.minutes,
+        before: &before,
+        after: &after,
+        metrics: &run_dir.join(training::METRICS_FILE),
+    })?;
+    let index = out.join("index.html");
+    write_atomic(&index, html.as_bytes())?;
+    steps.finish_and_clear();
+    Ok(DemoSummary {
+        index,
+        before,
+        after,
+    })
+}
+
+/// Seed 0 walking through the asset poses, from the front.
+fn reposing_gif(model: &LoadedGenerator, path: &Path) -> Result<()> {
+    let keys: Vec<BodyPose> = ["a_pose", "walk", "wave", "contrapposto", "squat", "a_pose"]
+        .iter()
+        .map(|n| asset_pose(n))
+        .collect::<avatargen_body::Result<_>>()?;
+    let mut poses = Vec::new();
+    for pair in keys.windows(2) {
+        for step in 0..6 {
+            let t = step as f32 / 6.0;
+            let mut p = pair[0].clone();
+            for (a, b) in p.body_pose.iter_mut().zip(&pair[1].body_pose) {
+                *a += t * (b - *a);
+            }
+            for k in 0..3 {
+                p.global_orient[k] += t * (pair[1].global_orient[k] - p.global_orient[k]);
+            }
+            poses.push(p);
+        }
+    }
+    let camera = turntable_cameras(model, &keys[0], 1)?.remove(0);
+    let options = GenerateOptions::inference(model.config(), 0.7);
+    let mut frames = Vec::new();
+    for pose in &poses {
+        let out = model.render_seed(0, pose, &camera, std::slice::from_ref(&camera), &options)?;
+        frames.extend(images_from_tensor(&out.image)?);
+    }
+    write_gif(path, &frames, 120)
+}
+
+/// Seed 0 with its shape changed.
+fn shapes_grid(model: &LoadedGenerator, pose: &BodyPose, path: &Path) -> Result<()> {
+    let camera = turntable_cameras(model, pose, 1)?.remove(0);
+    let options = GenerateOptions::inference(model.config(), 0.7);
+    let mut tiles = Vec::new();
+    for (coefficient, value) in [(0usize, -2.0f32), (0, 0.0), (0, 2.0), (2, -2.0), (2, 2.0)] {
+        let mut p = pose.clone();
+        p.betas = vec![0.0; 10];
+        p.betas[coefficient] = value;
+        let out = model.render_seed(0, &p, &camera, std::slice::from_ref(&camera), &options)?;
+        tiles.extend(images_from_tensor(&out.image)?);
+    }
+    write_png(path, &grid(&tiles, tiles.len(), 2, [255, 255, 255])?)
+}

@@ -1,0 +1,11 @@
+//! What the commands do, built on the library: `generate` (grids and turntables),
+//! `mesh` (marching cubes of d), `body` (the body model posed, as mesh and views), the
+//! demo with its report, and the benchmarks. The CLI parses flags and calls these.
+
+pub mod bench;
+pub mod body;
+pub mod cameras;
+pub mod demo;
+pub mod generate;
+pub mod mesh;
+pub mod preview;

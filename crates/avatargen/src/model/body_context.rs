@@ -1,0 +1,207 @@
+//! The posed bodies of a batch: the body model's forward pass on tensors, plus the CPU
+//! spatial structures (k-d tree over vertices, BVH over triangles) the canonical mapping
+//! and the body SDF query. Rebuilt for every batch, since every sample has its own pose.
+
+use anyhow::{Context, Result};
+use avatargen_body::tensors::tensor_to_points;
+use avatargen_body::{BodyModel, BodyOutput, BodyParams, CanonicalBody};
+use avatargen_geometry::bvh::{Bvh, MeshTopology};
+use avatargen_geometry::kdtree::KdTree;
+use avatargen_geometry::vec3::{self, Vec3};
+use avatargen_geometry::TriMesh;
+use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
+use tch::{Device, Kind, Tensor};
+
+/// One body's spatial structures, kept between batches so the next pose rebuilds them
+/// in place: no allocation and no mesh validation beyond the finiteness the rebuilds
+/// check (the triangles are the model's, checked once when the topology was built):
+/// a rebuild is cheaper than a fresh build (`cargo bench -p avatargen-geometry --
+/// build/bvh`).
+#[derive(Debug)]
+struct BodySpatial {
+    tree: KdTree,
+    bvh: Bvh,
+    mesh: TriMesh,
+}
+
+/// Structures returned by dropped [`PosedBodies`], shared by everything posing bodies
+/// with one context (the training loop, the renderers of `generate` and the demo).
+type SpatialPool = Arc<Mutex<Vec<BodySpatial>>>;
+
+/// At most this many idle structures are kept (a few batches' worth).
+const POOL_LIMIT: usize = 64;
+
+/// What every batch shares: the body model, the canonical body, the mesh topology, and
+/// the skinning weights as a tensor on the model's device.
+#[derive(Debug)]
+pub struct BodyContext {
+    pub model: BodyModel,
+    pub canonical: CanonicalBody,
+    pub topology: Arc<MeshTopology>,
+    /// Longest edge of the rest template, metres: bounds how much farther the nearest
+    /// vertex can be than the nearest surface point (for culling by vertex distance).
+    pub max_edge_length: f32,
+    /// BVH of the canonical body (prior in canonical space, canonical meshes).
+    pub canonical_bvh: Bvh,
+    pool: SpatialPool,
+}
+
+impl BodyContext {
+    pub fn new(model: BodyModel) -> Result<Self> {
+        let canonical = CanonicalBody::new(&model);
+        let canonical_mesh =
+            TriMesh::new(tensor_to_points(&canonical.vertices), model.faces.clone())
+                .with_context(|| format!("{}: canonical body mesh", model.source))?;
+        let topology = Arc::new(MeshTopology::new(&canonical_mesh)?);
+        let canonical_bvh = Bvh::build_with_topology(&canonical_mesh, topology.clone())?;
+        let rest = tensor_to_points(&model.v_template);
+        let max_edge_length = model
+            .faces
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .map(|(a, b)| vec3::norm(vec3::sub(rest[a as usize], rest[b as usize])))
+            .fold(0.0f32, f32::max);
+        Ok(BodyContext {
+            model,
+            canonical,
+            topology,
+            max_edge_length,
+            canonical_bvh,
+            pool: SpatialPool::default(),
+        })
+    }
+
+    pub fn device(&self) -> Device {
+        self.model.device()
+    }
+
+    /// The context with the model's tensors on `device`.
+    pub fn to_device(self, device: Device) -> Self {
+        let model = self.model.to(device, Kind::Float);
+        let canonical = CanonicalBody::new(&model);
+        BodyContext {
+            model,
+            canonical,
+            ..self
+        }
+    }
+}
+
+/// One batch of posed bodies.
+pub struct PosedBodies {
+    pub output: BodyOutput,
+    /// Rest-space offsets from each body's rest shape to the canonical rest shape, (B, V, 3).
+    pub rest_offsets: Tensor,
+    pub vertices: Vec<Vec<Vec3>>,
+    pub trees: Vec<KdTree>,
+    pub bvhs: Vec<Bvh>,
+    /// Axis-aligned bounds of each posed body.
+    pub bounds: Vec<(Vec3, Vec3)>,
+    /// The posed meshes the BVHs were built from, kept for the pool.
+    meshes: Vec<TriMesh>,
+    pool: SpatialPool,
+}
+
+impl Drop for PosedBodies {
+    /// Hands the spatial structures back for the next batch to rebuild.
+    fn drop(&mut self) {
+        let Ok(mut free) = self.pool.lock() else {
+            return;
+        };
+        let spatial = self
+            .trees
+            .drain(..)
+            .zip(self.bvhs.drain(..))
+            .zip(self.meshes.drain(..))
+            .map(|((tree, bvh), mesh)| BodySpatial { tree, bvh, mesh });
+        for entry in spatial {
+            if free.len() >= POOL_LIMIT {
+                break;
+            }
+            free.push(entry);
+        }
+    }
+}
+
+impl PosedBodies {
+    /// Poses the bodies of (B, 86) body vectors (the label layout).
+    pub fn new(context: &BodyContext, body_vectors: &Tensor) -> Result<Self> {
+        let params = BodyParams::from_vectors(&body_vectors.to_kind(Kind::Float));
+        let output = context.model.forward(&params);
+        let rest_offsets = context.canonical.rest_offsets(&output);
+        let batch = output.vertices.size()[0];
+        let vertices: Vec<Vec<Vec3>> = (0..batch)
+            .map(|b| tensor_to_points(&output.vertices.get(b)))
+            .collect();
+        // Tensors are not Sync: hand the threads only plain data.
+        let faces = &context.model.faces;
+        let topology = &context.topology;
+        let recycled: Vec<Option<BodySpatial>> = {
+            let mut free = context
+                .pool
+                .lock()
+                .map_err(|_| anyhow::anyhow!("the spatial structure pool was poisoned"))?;
+            (0..vertices.len()).map(|_| free.pop()).collect()
+        };
+        let built: Vec<Result<BodySpatial>> = vertices
+            .par_iter()
+            .zip(recycled.into_par_iter())
+            .map(|(v, slot)| {
+                let spatial = match slot {
+                    Some(mut s) => {
+                        s.mesh.positions.clear();
+                        s.mesh.positions.extend_from_slice(v);
+                        s.tree.rebuild(v)?;
+                        s.bvh.rebuild(&s.mesh)?;
+                        s
+                    }
+                    None => {
+                        let mesh = TriMesh::new(v.clone(), faces.clone())?;
+                        BodySpatial {
+                            tree: KdTree::build(v)?,
+                            bvh: Bvh::build_with_topology(&mesh, topology.clone())?,
+                            mesh,
+                        }
+                    }
+                };
+                Ok(spatial)
+            })
+            .collect();
+        let mut trees = Vec::with_capacity(built.len());
+        let mut bvhs = Vec::with_capacity(built.len());
+        let mut meshes = Vec::with_capacity(built.len());
+        for b in built {
+            let spatial = b.context("posed body mesh (a NaN in the body label?)")?;
+            trees.push(spatial.tree);
+            bvhs.push(spatial.bvh);
+            meshes.push(spatial.mesh);
+        }
+        let bounds = vertices.iter().map(|v| vec3::bounds(v)).collect();
+        Ok(PosedBodies {
+            output,
+            rest_offsets,
+            vertices,
+            trees,
+            bvhs,
+            bounds,
+            meshes,
+            pool: context.pool.clone(),
+        })
+    }
+
+    pub fn batch_size(&self) -> usize {
+        self.vertices.len()
+    }
+
+    /// Bounds of body `b` grown by `margin`, as two (3,) tensors.
+    pub fn box_tensors(&self, b: usize, margin: f32, device: Device) -> (Tensor, Tensor) {
+        let (lo, hi) = self.bounds[b];
+        let lo = lo.map(|v| v - margin);
+        let hi = hi.map(|v| v + margin);
+        (
+            Tensor::from_slice(&lo).to_device(device),
+            Tensor::from_slice(&hi).to_device(device),
+        )
+    }
+}

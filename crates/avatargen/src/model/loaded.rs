@@ -1,0 +1,82 @@
+//! A generator ready to use: its weights, config and body context, from a random
+//! initialisation or from a checkpoint. What `generate`, `mesh` and the demo work with.
+
+use super::body_context::BodyContext;
+use super::generator::{GenerateOptions, Generator, GeneratorOutput};
+use super::input::GeneratorInput;
+use crate::config::Config;
+use crate::training::checkpoint::{self, named_variables, GENERATOR_PREFIX};
+use anyhow::Result;
+use avatargen_body::{BodyModel, BodyPose};
+use avatargen_geometry::camera::Camera;
+use std::path::Path;
+use tch::{nn, Device};
+
+pub struct LoadedGenerator {
+    pub vs: nn::VarStore,
+    pub generator: Generator,
+    pub context: BodyContext,
+}
+
+impl LoadedGenerator {
+    /// Fresh weights from `seed`, on `device`.
+    pub fn random_init(config: &Config, seed: u64, device: Device) -> Result<Self> {
+        tch::manual_seed(seed as i64);
+        let vs = nn::VarStore::new(device);
+        let generator = Generator::new(vs.root(), config)?;
+        let model = BodyModel::load_named(&config.body_model)?;
+        let context = BodyContext::new(model)?.to_device(device);
+        Ok(LoadedGenerator {
+            vs,
+            generator,
+            context,
+        })
+    }
+
+    /// The generator of a checkpoint (its config comes from the file).
+    pub fn load(path: &Path, device: Device) -> Result<Self> {
+        let file = checkpoint::read(path)?;
+        let config = checkpoint::config_of(&file, path)?;
+        let mut model = Self::random_init(&config, 0, device)?;
+        checkpoint::load_into(&file, GENERATOR_PREFIX, &mut model.vs, path)?;
+        Ok(model)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        checkpoint::save(
+            path,
+            &named_variables(&self.vs, GENERATOR_PREFIX),
+            &checkpoint::metadata(self.config(), &[])?,
+        )
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.generator.config
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    /// Renders latent `seed` with body `pose` from `render` cameras, conditioned on the
+    /// `conditioning` camera, one image per render camera.
+    pub fn render_seed(
+        &self,
+        seed: u64,
+        pose: &BodyPose,
+        conditioning: &Camera,
+        render: &[Camera],
+        options: &GenerateOptions,
+    ) -> Result<GeneratorOutput> {
+        let render: Vec<_> = render.iter().map(Camera::to_label).collect();
+        let input = GeneratorInput::from_seeds(
+            &vec![seed; render.len()],
+            self.config().generator.z_dim,
+            &[conditioning.to_label()],
+            &render,
+            &[pose.to_vector()],
+            self.device(),
+        )?;
+        tch::no_grad(|| self.generator.forward(&self.context, &input, options))
+    }
+}

@@ -1,0 +1,195 @@
+//! The neural field of AvatarGen (paper sec. 3.3, eq. 4–6): at an observation-space
+//! point x of a posed body, the body SDF d_o(x), the canonical point x̄ (canonical
+//! mapping), the tri-plane features F(x̄), the SDF d = d_o + Δd with Δd = MLP_d(F(x̄), d_o),
+//! the density σ = sigmoid(−d/α)/α with a learnable α, and the colour features
+//! f = MLP_f(F(x̄)).
+
+use super::body_context::{BodyContext, PosedBodies};
+use super::body_sdf::{points_tensor, ClosestSurface};
+use super::canonical_mapping::{canonical_mapping, NearestVertices};
+use super::decoders::{ColourDecoder, SdfDecoder};
+use super::deformation::ResidualDeformation;
+use super::triplane::sample_triplane;
+use crate::config::{Config, GeneratorConfig, GeometryMode, PriorSpace};
+use crate::timing::{stage, Stage};
+use anyhow::Result;
+use avatargen_body::tensors::tensor_to_points;
+use avatargen_geometry::vec3::Vec3;
+use tch::{nn, Tensor};
+
+/// The learned parts of the field that live beside the tri-plane.
+#[derive(Debug)]
+pub struct NeuralField {
+    pub deformation: Option<ResidualDeformation>,
+    pub sdf: SdfDecoder,
+    pub colour: ColourDecoder,
+    /// log α of σ = sigmoid(−d/α)/α; the log keeps α positive under any update.
+    pub log_alpha: Tensor,
+    pub(crate) cfg: GeneratorConfig,
+    prior_space: PriorSpace,
+}
+
+/// σ = sigmoid(−d/α)/α, the SDF-to-density map of the paper (VolSDF/StyleSDF family).
+pub fn sdf_density(sdf: &Tensor, alpha: &Tensor) -> Tensor {
+    (-(sdf / alpha)).sigmoid() / alpha
+}
+
+impl NeuralField {
+    pub fn new(vs: nn::Path, cfg: &Config) -> Self {
+        let g = &cfg.generator;
+        let body_dim = avatargen_body::pose::BODY_VECTOR_LEN as i64;
+        NeuralField {
+            deformation: g
+                .residual_deformation
+                .then(|| ResidualDeformation::new(&vs / "deformation", g, body_dim)),
+            sdf: SdfDecoder::new(&vs / "sdf", g),
+            colour: ColourDecoder::new(&vs / "colour", g),
+            log_alpha: vs.var("log_alpha", &[1], nn::Init::Const(g.alpha_init.ln())),
+            cfg: g.clone(),
+            prior_space: cfg.loss.prior_space,
+        }
+    }
+
+    pub fn config(&self) -> &GeneratorConfig {
+        &self.cfg
+    }
+
+    pub fn alpha(&self) -> Tensor {
+        self.log_alpha.exp()
+    }
+
+    /// σ, d and f at canonical points (M, 3) with body SDF d_o (M,), from one body's
+    /// tri-plane (1, 3, C, R, R).
+    pub fn decode(
+        &self,
+        context: &BodyContext,
+        planes: &Tensor,
+        canonical: &Tensor,
+        body_sdf: &Tensor,
+    ) -> (Tensor, Tensor, Tensor) {
+        let in_box = context.canonical.bounding_box.to_box(canonical);
+        let triplane = sample_triplane(planes, &in_box.unsqueeze(0)).squeeze_dim(0);
+        let (sigma, sdf) = match self.cfg.geometry {
+            GeometryMode::Sdf => {
+                let sdf = body_sdf + self.sdf.forward(&triplane, body_sdf);
+                (sdf_density(&sdf, &self.alpha()), sdf)
+            }
+            GeometryMode::Density => {
+                let raw = self.sdf.forward(&triplane, &body_sdf.zeros_like());
+                (raw.softplus(), raw)
+            }
+        };
+        (sigma, sdf, self.colour.forward(&triplane))
+    }
+}
+
+/// Everything the field is evaluated with for one batch of bodies: the networks, the
+/// body context, the posed bodies, and per body its tri-plane, latent and body vector.
+pub struct FieldBatch<'a> {
+    pub field: &'a NeuralField,
+    pub context: &'a BodyContext,
+    pub bodies: &'a PosedBodies,
+    /// Canonical tri-planes (B, 3, C, R, R).
+    pub planes: &'a Tensor,
+    /// The latent w per body (B, w_dim), for the deformation network.
+    pub w: &'a Tensor,
+    /// Body vectors p (B, 86) in the label layout.
+    pub body_vectors: &'a Tensor,
+}
+
+/// The field's values at samples of one body.
+pub struct FieldValues {
+    pub sigma: Tensor,
+    /// d (in the density ablation the raw density output).
+    pub sdf: Tensor,
+    /// f, (M, feature_channels) in [0, 1].
+    pub colour: Tensor,
+    /// d_o (M,).
+    pub body_sdf: Tensor,
+    /// Δx̄ (M, 3) (zeros without residual deformation).
+    pub deformation: Tensor,
+    /// x̄ in canonical space (metres).
+    pub canonical: Tensor,
+}
+
+impl FieldBatch<'_> {
+    pub fn batch_size(&self) -> usize {
+        self.bodies.batch_size()
+    }
+
+    /// The field at observation-space samples `x` (M, 3) of body `b`, whose nearest
+    /// vertices and closest surface points were looked up already.
+    pub fn values(
+        &self,
+        b: usize,
+        x: &Tensor,
+        lookup: &NearestVertices,
+        closest: &ClosestSurface,
+    ) -> FieldValues {
+        let body_sdf = stage(Stage::BodySdf, || closest.body_sdf(x));
+        let mapped = stage(Stage::CanonicalMapping, || {
+            canonical_mapping(self, b, x, lookup)
+        });
+        let (sigma, sdf, colour) = stage(Stage::Mlps, || {
+            self.field.decode(
+                self.context,
+                &self.planes.narrow(0, b as i64, 1),
+                &mapped.canonical,
+                &body_sdf,
+            )
+        });
+        FieldValues {
+            sigma,
+            sdf,
+            colour,
+            body_sdf,
+            deformation: mapped.deformation,
+            canonical: mapped.canonical,
+        }
+    }
+
+    /// The SDF the body prior pulls d towards (`LossConfig::prior_space`): d_o at the
+    /// observation-space samples, or the canonical body's SDF at x̄.
+    pub fn prior_target(&self, values: &FieldValues) -> Result<Tensor> {
+        Ok(match self.field.prior_space {
+            PriorSpace::Observation => values.body_sdf.shallow_clone(),
+            PriorSpace::Canonical => {
+                let canonical_points = tensor_to_points(&values.canonical.detach());
+                ClosestSurface::find(&self.context.canonical_bvh, &canonical_points)?
+                    .body_sdf(&values.canonical)
+            }
+        })
+    }
+
+    /// The points as a tensor `x` (M, 3) (a leaf requiring gradients with
+    /// `requires_grad`), d (M,) and f (M, C) of body `b` at observation-space `points`,
+    /// e.g. a grid for mesh extraction. No culling: every point is evaluated.
+    pub fn at_points(
+        &self,
+        b: usize,
+        points: &[Vec3],
+        requires_grad: bool,
+    ) -> Result<(Tensor, Tensor, Tensor)> {
+        let lookup =
+            NearestVertices::find(&self.bodies.trees[b], points, self.field.cfg.knn_k, None)?;
+        let closest = ClosestSurface::find(&self.bodies.bvhs[b], points)?;
+        let x = points_tensor(points, self.planes.device()).set_requires_grad(requires_grad);
+        let values = self.values(b, &x, &lookup, &closest);
+        Ok((x, values.sdf, values.colour))
+    }
+}
+
+/// d and f at points given directly in canonical space (the canonical avatar), with
+/// the canonical body's SDF as d_o. `planes` is one body's (1, 3, C, R, R).
+pub fn canonical_field_at_points(
+    field: &NeuralField,
+    context: &BodyContext,
+    planes: &Tensor,
+    points: &[Vec3],
+) -> Result<(Tensor, Tensor)> {
+    let closest = ClosestSurface::find(&context.canonical_bvh, points)?;
+    let x = points_tensor(points, planes.device());
+    let body_sdf = closest.body_sdf(&x);
+    let (_, sdf, colour) = field.decode(context, planes, &x, &body_sdf);
+    Ok((sdf, colour))
+}

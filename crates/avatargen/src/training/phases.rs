@@ -1,0 +1,325 @@
+//! One training step in named phases, as EG3D's `loss.py`:
+//!
+//! 1. [`generator_main`]: the non-saturating adversarial loss of the fakes, through the
+//!    dual and the face discriminator;
+//! 2. [`generator_regularisation`]: eikonal, minimal surface, deformation and body-SDF
+//!    prior on the samples of the same forward pass, weighted by `LossConfig`;
+//! 3. [`discriminator_main`]: the logistic loss on reals and (detached) fakes;
+//! 4. [`r1_regularisation`]: the lazy R1 penalty on the reals, every `r1_interval` steps.
+//!
+//! [`Trainer::train_step`] runs them in that order with one update per network, then
+//! moves the EMA. A loss that is not finite stops the step before any update.
+
+use super::ema;
+use super::losses;
+use super::trainer::{Discriminators, Trainer};
+use crate::config::LossConfig;
+use crate::discriminator::{crop_resize, dual_input, face_crop_size, head_centres, Discriminator};
+use crate::model::{GenerateOptions, GeneratorInput, GeneratorOutput};
+use crate::rendering::SampleData;
+use crate::stylegan::upfirdn::resize_bilinear_aa;
+use anyhow::{bail, Context, Result};
+use std::time::Instant;
+use tch::{Kind, Tensor};
+
+/// One step's losses, as logged.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StepMetrics {
+    pub step: u64,
+    pub kimg: f64,
+    pub generator: f64,
+    pub discriminator: f64,
+    pub adversarial_g: f64,
+    pub r1: f64,
+    pub eikonal: f64,
+    pub minimal_surface: f64,
+    pub deformation: f64,
+    pub prior: f64,
+    /// Mean D logits on real and fake images: their gap is the D's real/fake margin.
+    pub real_logit: f64,
+    pub fake_logit: f64,
+    pub alpha: f64,
+    pub sec_per_kimg: f64,
+    /// Wall-clock seconds of the generator's half of the step (forward, losses,
+    /// backward, update) and of the discriminator's (with R1 when it ran).
+    #[serde(default)]
+    pub seconds_generator: f64,
+    #[serde(default)]
+    pub seconds_discriminator: f64,
+}
+
+/// A batch on the device with everything the phases condition on.
+pub struct StepBatch {
+    /// Real images (B, 3, R, R) at the output resolution.
+    pub real: Tensor,
+    /// The labels' cameras (B, 25), the generator's conditioning cameras.
+    pub cameras: Tensor,
+    /// Body vectors (B, 86).
+    pub bodies: Tensor,
+    /// The cameras the fakes are rendered from (conditioning swapped for some).
+    pub render_cameras: Tensor,
+    /// The discriminators' conditioning of fakes and of reals: camera ⊕ body.
+    pub fake_condition: Tensor,
+    pub real_condition: Tensor,
+    /// Head joints in pixels (B, 2) for the face crops, fake and real.
+    pub fake_heads: Tensor,
+    pub real_heads: Tensor,
+    /// Neural rendering resolution of this step.
+    pub neural_resolution: i64,
+}
+
+/// The face discriminator's logits for head crops of `image`.
+fn face_logits(face: &Discriminator, image: &Tensor, heads: &Tensor, c: &Tensor) -> Tensor {
+    let crop = face_crop_size(image.size()[3]);
+    face.forward(
+        &crop_resize(image, heads, crop, face.config().resolution),
+        c,
+    )
+}
+/// Phase 1: −log D(G(z)) summed over the discriminators, for the generator's update.
+pub fn generator_main(d: &Discriminators, batch: &StepBatch, out: &GeneratorOutput) -> Tensor {
+    let logits = d
+        .image
+        .forward_dual(&out.image, &out.raw_rgb, &batch.fake_condition);
+    let mut adversarial = losses::generator_adversarial(&logits);
+    if let Some(face) = &d.face {
+        adversarial += losses::generator_adversarial(&face_logits(
+            face,
+            &out.image,
+            &batch.fake_heads,
+            &batch.fake_condition,
+        ));
+    }
+    adversarial
+}
+
+/// The generator's regularisers at the samples of its forward pass, unweighted.
+pub struct GeneratorRegularisers {
+    pub eikonal: Tensor,
+    pub minimal_surface: Tensor,
+    pub deformation: Tensor,
+    pub prior: Tensor,
+}
+
+impl GeneratorRegularisers {
+    /// λ_Eik L_eik + λ_Minsurf L_minsurf + λ_Deform L_deform + λ_Prior L_prior.
+    pub fn weighted(&self, l: &LossConfig) -> Tensor {
+        &self.eikonal * l.eikonal
+            + &self.minimal_surface * l.minimal_surface
+            + &self.deformation * l.deformation
+            + &self.prior * l.prior
+    }
+}
+
+/// Phase 2: the geometry regularisers of the paper on `samples`.
+pub fn generator_regularisation(l: &LossConfig, samples: &SampleData) -> GeneratorRegularisers {
+    GeneratorRegularisers {
+        eikonal: losses::eikonal(&samples.sdf, &samples.leaves),
+        minimal_surface: losses::minimal_surface(&samples.sdf, l.minimal_surface_sharpness),
+        deformation: losses::deformation(&samples.deformation),
+        prior: if l.body_sdf_prior {
+            losses::sdf_prior(&samples.sdf, &samples.prior_target, l.prior_kappa)
+        } else {
+            Tensor::zeros([], (Kind::Float, samples.sdf.device()))
+        },
+    }
+}
+
+/// What the discriminator's main phase leaves for R1 and the log.
+pub struct DiscriminatorMain {
+    /// softplus(D(fake)) + softplus(−D(real)), summed over the discriminators.
+    pub loss: Tensor,
+    pub real_logits: Tensor,
+    pub fake_logits: Tensor,
+    /// The sum of every discriminator's real logits, and the inputs they were computed
+    /// from (requiring gradients when R1 runs this step).
+    pub real_logit_sum: Tensor,
+    pub real_inputs: Vec<Tensor>,
+}
+
+/// Phase 3: the discriminators on reals and detached fakes. With `with_r1` the real
+/// inputs require gradients, for [`r1_regularisation`].
+pub fn discriminator_main(
+    d: &Discriminators,
+    batch: &StepBatch,
+    out: &GeneratorOutput,
+    with_r1: bool,
+) -> DiscriminatorMain {
+    let fake_image = out.image.detach();
+    let fake_raw = out.raw_rgb.detach();
+    let real_image = batch.real.detach().set_requires_grad(with_r1);
+    let real_raw = resize_bilinear_aa(&real_image, batch.neural_resolution);
+    let fake_logits = d
+        .image
+        .forward_dual(&fake_image, &fake_raw, &batch.fake_condition);
+    let real_logits = d
+        .image
+        .forward(&dual_input(&real_image, &real_raw), &batch.real_condition);
+    let mut loss = losses::discriminator_adversarial(&real_logits, &fake_logits);
+    let mut real_logit_sum = real_logits.sum(Kind::Float);
+    let mut real_inputs = vec![real_image.shallow_clone()];
+    if let Some(face) = &d.face {
+        let fake_face = face_logits(face, &fake_image, &batch.fake_heads, &batch.fake_condition);
+        // The real crop is the face discriminator's own input, so R1 differentiates with
+        // respect to it (grid sampling has no second derivative to go through).
+        let crop = face_crop_size(batch.real.size()[3]);
+        let real_crop = crop_resize(
+            &batch.real.detach(),
+            &batch.real_heads,
+            crop,
+            face.config().resolution,
+        )
+        .detach()
+        .set_requires_grad(with_r1);
+        let real_face = face.forward(&real_crop, &batch.real_condition);
+        loss += losses::discriminator_adversarial(&real_face, &fake_face);
+        real_logit_sum += real_face.sum(Kind::Float);
+        real_inputs.push(real_crop);
+    }
+    DiscriminatorMain {
+        loss,
+        real_logits,
+        fake_logits,
+        real_logit_sum,
+        real_inputs,
+    }
+}
+
+/// Phase 4: the R1 penalty ‖∇ₓD(x)‖² on the reals, mean over the batch (unweighted).
+pub fn r1_regularisation(main: &DiscriminatorMain, batch_size: i64) -> Tensor {
+    let inputs: Vec<&Tensor> = main.real_inputs.iter().collect();
+    losses::r1_penalty(&main.real_logit_sum.view([1]), &inputs) / batch_size as f64
+}
+
+/// Stops with the offending loss named when a loss is NaN or infinite (before any
+/// update, so the last checkpoint stays good).
+fn guard_finite(named: &[(&str, &Tensor)]) -> Result<()> {
+    for (name, t) in named {
+        let v = t.double_value(&[]);
+        if !v.is_finite() {
+            bail!(
+                "loss `{name}` became {v}; stopping (the last checkpoint is the last good state)"
+            );
+        }
+    }
+    Ok(())
+}
+
+impl Trainer {
+    /// The batch on the device, its conditioning swap and head positions.
+    fn step_batch(&self, images: &Tensor, cameras: &Tensor, bodies: &Tensor) -> StepBatch {
+        let cfg = &self.config;
+        let batch = images.size()[0];
+        let resolution = cfg.generator.image_resolution as i64;
+        let real = resize_bilinear_aa(&images.to_device(self.device), resolution);
+        let cameras = cameras.to_device(self.device).to_kind(Kind::Float);
+        let bodies = bodies.to_device(self.device).to_kind(Kind::Float);
+        // Conditioning swap: some samples render from another sample's camera.
+        let swap = Tensor::rand([batch], (Kind::Float, self.device)).lt(cfg.train.swap_probability);
+        let shuffled =
+            cameras.index_select(0, &Tensor::randperm(batch, (Kind::Int64, self.device)));
+        let render_cameras = shuffled.where_self(&swap.unsqueeze(1), &cameras);
+        let model = &self.context.model;
+        StepBatch {
+            fake_condition: Tensor::cat(&[&render_cameras, &bodies], 1),
+            real_condition: Tensor::cat(&[&cameras, &bodies], 1),
+            fake_heads: head_centres(model, &render_cameras, &bodies, resolution),
+            real_heads: head_centres(model, &cameras, &bodies, resolution),
+            neural_resolution: self.neural_resolution(),
+            real,
+            cameras,
+            bodies,
+            render_cameras,
+        }
+    }
+
+    /// One generator update and one discriminator update on a batch, then the EMA.
+    pub fn train_step(
+        &mut self,
+        images: &Tensor,
+        cameras: &Tensor,
+        bodies: &Tensor,
+    ) -> Result<StepMetrics> {
+        let started = Instant::now();
+        tch::manual_seed((self.seed.wrapping_mul(1_000_003) ^ self.step) as i64);
+        let l = self.config.loss.clone();
+        let batch = self.step_batch(images, cameras, bodies);
+        let batch_size = batch.real.size()[0];
+        let input = GeneratorInput {
+            z: Tensor::randn(
+                [batch_size, self.config.generator.z_dim as i64],
+                (Kind::Float, self.device),
+            ),
+            conditioning_camera: batch.cameras.shallow_clone(),
+            render_camera: batch.render_cameras.shallow_clone(),
+            body: batch.bodies.shallow_clone(),
+        };
+        let options = GenerateOptions::training(&self.config, batch.neural_resolution);
+        let out = self.generator.forward(&self.context, &input, &options)?;
+
+        // Generator phases. The discriminators' weights need no gradient here
+        // (StyleGAN2-ADA switches them off too): that spares a third of their backward.
+        self.discriminators.vs.freeze();
+        let adversarial = generator_main(&self.discriminators, &batch, &out);
+        let samples = out.samples.as_ref().context("training keeps sample data")?;
+        let reg = generator_regularisation(&l, samples);
+        let generator_loss = &adversarial + reg.weighted(&l);
+        let finite = guard_finite(&[
+            ("adversarial_g", &adversarial),
+            ("eikonal", &reg.eikonal),
+            ("minimal_surface", &reg.minimal_surface),
+            ("deformation", &reg.deformation),
+            ("prior", &reg.prior),
+        ]);
+        if finite.is_ok() {
+            super::adam::zero_grad(&self.generator_vs);
+            generator_loss.backward();
+        }
+        self.discriminators.vs.unfreeze();
+        finite?;
+        self.adam_g.update(&self.generator_vs);
+        let seconds_generator = started.elapsed().as_secs_f64();
+
+        // Discriminator phases.
+        let started = Instant::now();
+        let with_r1 = l.r1_interval > 0 && self.step.is_multiple_of(l.r1_interval as u64);
+        let main = discriminator_main(&self.discriminators, &batch, &out, with_r1);
+        let r1 = if with_r1 {
+            r1_regularisation(&main, batch_size)
+        } else {
+            Tensor::zeros([], (Kind::Float, self.device))
+        };
+        // Lazy regularisation: the penalty of every r1_interval-th step stands for all.
+        let r1_weight = l.r1_gamma / 2.0 * l.r1_interval.max(1) as f64;
+        let total_d = &main.loss + &r1 * r1_weight;
+        guard_finite(&[("discriminator", &main.loss), ("r1", &r1)])?;
+        super::adam::zero_grad(&self.discriminators.vs);
+        total_d.backward();
+        self.adam_d.update(&self.discriminators.vs);
+        let seconds_discriminator = started.elapsed().as_secs_f64();
+
+        let beta = ema::decay(batch_size as usize, self.config.train.ema_kimg);
+        ema::update(&self.ema_vs, &self.generator_vs, beta);
+        self.step += 1;
+        self.images_seen += batch_size as u64;
+        let value = |t: &Tensor| t.double_value(&[]);
+        Ok(StepMetrics {
+            step: self.step,
+            kimg: self.images_seen as f64 / 1000.0,
+            generator: value(&generator_loss),
+            discriminator: value(&main.loss),
+            adversarial_g: value(&adversarial),
+            r1: value(&r1),
+            eikonal: value(&reg.eikonal),
+            minimal_surface: value(&reg.minimal_surface),
+            deformation: value(&reg.deformation),
+            prior: value(&reg.prior),
+            real_logit: main.real_logits.mean(Kind::Float).double_value(&[]),
+            fake_logit: main.fake_logits.mean(Kind::Float).double_value(&[]),
+            alpha: self.generator.field.alpha().double_value(&[0]),
+            sec_per_kimg: 0.0,
+            seconds_generator,
+            seconds_discriminator,
+        })
+    }
+}

@@ -1,0 +1,200 @@
+//! The state of a training run: the generator, its EMA, the discriminators, the
+//! optimisers and the counters, saved into one checkpoint and resumed exactly.
+
+use super::adam::Adam;
+use super::checkpoint::{self, named_variables, GENERATOR_PREFIX};
+use crate::config::Config;
+use crate::discriminator::{Discriminator, DiscriminatorConfig};
+use crate::model::{BodyContext, Generator};
+use anyhow::{Context, Result};
+use avatargen_body::BodyModel;
+use std::path::Path;
+use tch::{nn, Device};
+
+/// Prefixes of the other tensors of a training checkpoint.
+const TRAINING_GENERATOR_PREFIX: &str = "generator_train";
+const DISCRIMINATOR_PREFIX: &str = "discriminator";
+const ADAM_G_PREFIX: &str = "adam_g";
+const ADAM_D_PREFIX: &str = "adam_d";
+
+/// The image (dual) discriminator and, when the config asks for it, the face one; both
+/// in one variable store, so one optimiser and one checkpoint prefix cover them.
+pub struct Discriminators {
+    pub vs: nn::VarStore,
+    pub image: Discriminator,
+    pub face: Option<Discriminator>,
+}
+
+impl Discriminators {
+    pub fn new(config: &Config, device: Device) -> Self {
+        let vs = nn::VarStore::new(device);
+        let image_config = DiscriminatorConfig::from(config);
+        let image = Discriminator::new(vs.root() / "image", &image_config);
+        let face = config
+            .train
+            .face_discriminator
+            .then(|| Discriminator::new(vs.root() / "face", &image_config.face()));
+        Discriminators { vs, image, face }
+    }
+}
+
+pub struct Trainer {
+    pub config: Config,
+    pub device: Device,
+    pub generator_vs: nn::VarStore,
+    pub generator: Generator,
+    /// The generator's moving average: what snapshots, evaluation and `generate` use.
+    pub ema_vs: nn::VarStore,
+    pub ema: Generator,
+    pub discriminators: Discriminators,
+    pub context: BodyContext,
+    pub adam_g: Adam,
+    pub adam_d: Adam,
+    pub step: u64,
+    pub images_seen: u64,
+    pub seed: u64,
+}
+
+impl Trainer {
+    pub fn new(config: &Config, seed: u64, device: Device) -> Result<Self> {
+        tch::manual_seed(seed as i64);
+        let generator_vs = nn::VarStore::new(device);
+        let generator = Generator::new(generator_vs.root(), config)?;
+        let mut ema_vs = nn::VarStore::new(device);
+        let ema = Generator::new(ema_vs.root(), config)?;
+        ema_vs.copy(&generator_vs)?;
+        let discriminators = Discriminators::new(config, device);
+        let model = BodyModel::load_named(&config.body_model)?;
+        let context = BodyContext::new(model)?.to_device(device);
+        let t = &config.train;
+        Ok(Trainer {
+            config: config.clone(),
+            device,
+            generator_vs,
+            generator,
+            ema_vs,
+            ema,
+            discriminators,
+            context,
+            adam_g: Adam::new(t.lr_generator, t.adam_betas),
+            adam_d: Adam::new(t.lr_discriminator, t.adam_betas),
+            step: 0,
+            images_seen: 0,
+            seed,
+        })
+    }
+
+    /// Neural rendering resolution at the current point of the growth schedule.
+    pub fn neural_resolution(&self) -> i64 {
+        let g = &self.config.generator;
+        if (self.images_seen as f64) < self.config.train.growth_kimg * 1000.0 {
+            g.neural_resolution as i64
+        } else {
+            g.neural_resolution_final as i64
+        }
+    }
+
+    /// Everything needed to continue exactly: both generators, the discriminators, the
+    /// optimiser moments, the counters and the config. `data` is recorded for people.
+    pub fn save(&self, path: &Path, data: &Path) -> Result<()> {
+        let mut tensors = named_variables(&self.ema_vs, GENERATOR_PREFIX);
+        tensors.extend(named_variables(
+            &self.generator_vs,
+            TRAINING_GENERATOR_PREFIX,
+        ));
+        tensors.extend(named_variables(
+            &self.discriminators.vs,
+            DISCRIMINATOR_PREFIX,
+        ));
+        tensors.extend(self.adam_g.state(ADAM_G_PREFIX));
+        tensors.extend(self.adam_d.state(ADAM_D_PREFIX));
+        let metadata = checkpoint::metadata(
+            &self.config,
+            &[
+                ("step", self.step.to_string()),
+                ("images_seen", self.images_seen.to_string()),
+                (
+                    "adam_steps",
+                    format!("{} {}", self.adam_g.step, self.adam_d.step),
+                ),
+                ("seed", self.seed.to_string()),
+                ("data", data.display().to_string()),
+            ],
+        )?;
+        checkpoint::save(path, &tensors, &metadata)
+    }
+
+    /// A trainer continuing the run saved at `path`. Every counter must be there and
+    /// readable: a run resumed with a guessed step would not continue the saved one.
+    pub fn resume(path: &Path, device: Device) -> Result<Self> {
+        let file = checkpoint::read(path)?;
+        let config = checkpoint::config_of(&file, path)?;
+        let field = |key: &str| -> Result<&str> {
+            file.metadata.get(key).map(String::as_str).with_context(|| {
+                format!(
+                    "{}: checkpoint has no training `{key}` (is it a training checkpoint?)",
+                    path.display()
+                )
+            })
+        };
+        let number = |key: &str| -> Result<u64> {
+            let text = field(key)?;
+            text.parse().with_context(|| {
+                format!(
+                    "{}: training `{key}` = {text:?} is not a count",
+                    path.display()
+                )
+            })
+        };
+        let adam_steps = parse_adam_steps(field("adam_steps")?).with_context(|| {
+            format!(
+                "{}: training `adam_steps` = {:?} is not two optimiser step counts",
+                path.display(),
+                file.metadata["adam_steps"]
+            )
+        })?;
+        let seed = number("seed")?;
+        let mut trainer = Trainer::new(&config, seed, device)?;
+        checkpoint::load_into(&file, GENERATOR_PREFIX, &mut trainer.ema_vs, path)?;
+        checkpoint::load_into(
+            &file,
+            TRAINING_GENERATOR_PREFIX,
+            &mut trainer.generator_vs,
+            path,
+        )?;
+        checkpoint::load_into(
+            &file,
+            DISCRIMINATOR_PREFIX,
+            &mut trainer.discriminators.vs,
+            path,
+        )?;
+        trainer.adam_g.restore(ADAM_G_PREFIX, &file.tensors, device);
+        trainer.adam_d.restore(ADAM_D_PREFIX, &file.tensors, device);
+        trainer.step = number("step")?;
+        trainer.images_seen = number("images_seen")?;
+        (trainer.adam_g.step, trainer.adam_d.step) = adam_steps;
+        Ok(trainer)
+    }
+}
+
+/// "G D": the generator's and the discriminator's optimiser step counts.
+fn parse_adam_steps(text: &str) -> Option<(i64, i64)> {
+    let mut parts = text.split_whitespace().map(|s| s.parse::<i64>().ok());
+    match (parts.next(), parts.next(), parts.next()) {
+        (Some(Some(g)), Some(Some(d)), None) if g >= 0 && d >= 0 => Some((g, d)),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_adam_steps;
+
+    #[test]
+    fn adam_steps_must_be_two_counts() {
+        assert_eq!(parse_adam_steps("12 11"), Some((12, 11)));
+        for bad in ["", "12", "12 x", "12 11 3", "-1 2", "1.5 2"] {
+            assert_eq!(parse_adam_steps(bad), None, "{bad:?}");
+        }
+    }
+}
