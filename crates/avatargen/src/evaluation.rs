@@ -1,11 +1,14 @@
 //! Quick measures of how far a generator is along: the mask IoU between its renders and
-//! the posed bodies' silhouettes (does it follow the body?) and the colour-histogram
-//! distance between its images and real ones (has it learned the clothes' colours?).
+//! the posed bodies' silhouettes (does it follow the body?), the share of the body's
+//! silhouette it leaves see-through (holes), the colour-histogram distance between its
+//! images and real ones (has it learned the clothes' colours?), and the pixel diversity
+//! of many seeds at one label (does it use its latent?).
 
 use crate::data::posed::{iou, pose_labels, silhouette_mask};
 use crate::data::{Dataset, Entry};
-use crate::model::{BodyContext, GenerateOptions, Generator, GeneratorInput};
-use anyhow::Result;
+use crate::model::{BodyContext, CameraLabel, GenerateOptions, Generator, GeneratorInput};
+use crate::stylegan::upfirdn::resize_bilinear_aa;
+use anyhow::{ensure, Result};
 use avatargen_body::tensors::tensor_to_vec_f32;
 use tch::{Device, Kind, Tensor};
 
@@ -19,6 +22,130 @@ pub struct Evaluation {
     /// Total-variation distance in [0, 1] between the RGB histograms of generated and
     /// real images (0: the same colour distribution).
     pub colour_distance: f64,
+    /// Share of the body silhouettes' pixels rendered with opacity below 0.5: holes and
+    /// speckles inside the body.
+    pub hole_fraction: f64,
+    /// [`pixel_diversity`] of [`DIVERSITY_SEEDS`] seeds at the first entry's label.
+    pub diversity: f64,
+}
+
+/// Seeds [`evaluate`] renders at one label for its diversity figure.
+pub const DIVERSITY_SEEDS: usize = 16;
+
+/// Side of the images [`pixel_diversity`] compares: coarse enough that it measures
+/// colours and layout, not pixel noise.
+pub const DIVERSITY_RESOLUTION: i64 = 32;
+
+/// Mean pairwise RMS distance between (B, 3, H, W) images in [−1, 1], each mapped to
+/// [0, 1] and resized (antialiased) to [`DIVERSITY_RESOLUTION`]². 0 when all are the same;
+/// 1 between a black and a white image.
+pub fn pixel_diversity(images: &Tensor) -> Result<f64> {
+    let n = images.size()[0];
+    ensure!(n >= 2, "diversity needs at least two images, got {n}");
+    let small = resize_bilinear_aa(
+        &((images.to_kind(Kind::Float) + 1.0) / 2.0),
+        DIVERSITY_RESOLUTION,
+    );
+    let flat = small.to_device(Device::Cpu).reshape([n, -1]);
+    let mut total = 0.0;
+    for i in 0..n {
+        let rest = flat.narrow(0, i + 1, n - i - 1);
+        let rms = (&rest - flat.get(i).unsqueeze(0))
+            .square()
+            .mean_dim(1, false, Kind::Float)
+            .sqrt();
+        total += rms.sum(Kind::Double).double_value(&[]);
+    }
+    Ok(total / (n * (n - 1) / 2) as f64)
+}
+
+/// The images of `seeds` at one label (conditioning and render camera alike), at
+/// truncation 1, in batches of 8.
+pub fn images_at_label(
+    generator: &Generator,
+    context: &BodyContext,
+    camera: &CameraLabel,
+    body: &[f32],
+    seeds: &[u64],
+    device: Device,
+) -> Result<Tensor> {
+    let options = GenerateOptions::inference(&generator.config, 1.0);
+    let mut images = Vec::new();
+    for chunk in seeds.chunks(8) {
+        let input = GeneratorInput::from_seeds(
+            chunk,
+            generator.config.generator.z_dim,
+            std::slice::from_ref(camera),
+            std::slice::from_ref(camera),
+            &[body.to_vec()],
+            device,
+        )?;
+        let out = tch::no_grad(|| generator.forward(context, &input, &options))?;
+        images.push(out.image.to_device(Device::Cpu));
+    }
+    Ok(Tensor::cat(&images, 0))
+}
+
+/// The first `n` images of `dataset` as (n, 3, H, W) in [−1, 1].
+pub fn dataset_images(dataset: &Dataset, n: usize) -> Result<Tensor> {
+    let mut real = Vec::new();
+    for i in 0..n.min(dataset.len()) {
+        let image = dataset.load_image(i)?;
+        let t = Tensor::from_slice(&image.data)
+            .view([1, image.height as i64, image.width as i64, 3])
+            .permute([0, 3, 1, 2])
+            .to_kind(Kind::Float)
+            / 127.5
+            - 1.0;
+        real.push(t);
+    }
+    ensure!(!real.is_empty(), "the dataset has no images");
+    Ok(Tensor::cat(&real, 0))
+}
+
+/// A generator's diversity at one label beside the data's own.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct DiversityReport {
+    /// [`pixel_diversity`] of the generated seeds at the first entry's label.
+    pub generated: f64,
+    /// [`pixel_diversity`] of the dataset's first images: the data's own diversity when
+    /// the set was made at one label (`avatargen data synth --pose FILE --camera front`).
+    pub real: f64,
+    /// generated / real.
+    pub ratio: f64,
+    pub seeds: usize,
+}
+
+/// Renders `seeds` seeds at the first entry's label and compares their diversity with
+/// that of as many images of the dataset.
+pub fn diversity_report(
+    generator: &Generator,
+    context: &BodyContext,
+    dataset: &Dataset,
+    seeds: usize,
+    device: Device,
+) -> Result<DiversityReport> {
+    ensure!(seeds >= 2, "--seeds: diversity needs at least two seeds");
+    let entry = dataset
+        .entries()
+        .first()
+        .ok_or_else(|| anyhow::anyhow!("the dataset is empty"))?;
+    let seed_list: Vec<u64> = (0..seeds as u64).collect();
+    let generated = pixel_diversity(&images_at_label(
+        generator,
+        context,
+        &entry.label.camera,
+        &entry.label.body.to_vector(),
+        &seed_list,
+        device,
+    )?)?;
+    let real = pixel_diversity(&dataset_images(dataset, seeds)?)?;
+    Ok(DiversityReport {
+        generated,
+        real,
+        ratio: generated / real.max(1e-12),
+        seeds,
+    })
 }
 
 /// Normalised 4x4x4 RGB histogram of (B, 3, H, W) images in [−1, 1].
@@ -64,32 +191,37 @@ pub fn evaluate(
     let labels: Vec<_> = entries.iter().map(|e| &e.label).collect();
     let posed = pose_labels(&context.model.to(Device::Cpu, Kind::Float), &labels)?;
     let mut total_iou = 0.0;
+    let (mut holes, mut silhouette) = (0usize, 0usize);
     for (i, (entry, body)) in entries.iter().zip(&posed).enumerate() {
         let reference = silhouette_mask(&body.mesh, &entry.label.camera(), r)?;
-        let rendered: Vec<bool> = masks[i * r * r..(i + 1) * r * r]
-            .iter()
-            .map(|&m| m > 0.5)
-            .collect();
+        let mask = &masks[i * r * r..(i + 1) * r * r];
+        let rendered: Vec<bool> = mask.iter().map(|&m| m > 0.5).collect();
         total_iou += iou(&rendered, &reference);
+        silhouette += reference.iter().filter(|&&inside| inside).count();
+        holes += reference
+            .iter()
+            .zip(&rendered)
+            .filter(|(&inside, &opaque)| inside && !opaque)
+            .count();
     }
-    let mut real = Vec::new();
-    for i in 0..entries.len() {
-        let image = dataset.load_image(i)?;
-        let t = Tensor::from_slice(&image.data)
-            .view([1, image.height as i64, image.width as i64, 3])
-            .permute([0, 3, 1, 2])
-            .to_kind(Kind::Float)
-            / 127.5
-            - 1.0;
-        real.push(t);
-    }
-    let real = Tensor::cat(&real, 0);
+    let real = dataset_images(dataset, entries.len())?;
+    let seeds: Vec<u64> = (0..DIVERSITY_SEEDS as u64).collect();
+    let at_label = images_at_label(
+        generator,
+        context,
+        &entries[0].label.camera,
+        &entries[0].label.body.to_vector(),
+        &seeds,
+        device,
+    )?;
     Ok(Evaluation {
         mask_iou: total_iou / entries.len() as f64,
         colour_distance: histogram_distance(
             &colour_histogram(&out.image),
             &colour_histogram(&real),
         ),
+        hole_fraction: holes as f64 / silhouette.max(1) as f64,
+        diversity: pixel_diversity(&at_label)?,
     })
 }
 
@@ -111,5 +243,38 @@ mod tests {
             (Kind::Float, Device::Cpu),
         ));
         assert_eq!(histogram_distance(&h, &black), 1.0);
+    }
+
+    #[test]
+    fn pixel_diversity_by_hand() {
+        let opts = (Kind::Float, Device::Cpu);
+        // Black and white: RMS 1 over the one pair.
+        let bw = Tensor::cat(
+            &[
+                Tensor::full([1, 3, 64, 64], -1.0, opts),
+                Tensor::full([1, 3, 64, 64], 1.0, opts),
+            ],
+            0,
+        );
+        assert!((pixel_diversity(&bw).unwrap() - 1.0).abs() < 1e-6);
+        // Three flat images at 0, 0.5, 1 (in [0, 1]): pairs 0.5, 1, 0.5, mean 2/3.
+        let three = Tensor::cat(
+            &[
+                Tensor::full([1, 3, 40, 40], -1.0, opts),
+                Tensor::full([1, 3, 40, 40], 0.0, opts),
+                Tensor::full([1, 3, 40, 40], 1.0, opts),
+            ],
+            0,
+        );
+        assert!((pixel_diversity(&three).unwrap() - 2.0 / 3.0).abs() < 1e-6);
+        // Copies of one image are not diverse at all, whatever the image.
+        let one = Tensor::rand([1, 3, 32, 32], opts) * 2.0 - 1.0;
+        assert!(pixel_diversity(&one.repeat([4, 1, 1, 1])).unwrap() < 1e-7);
+        // Half the image differs by 1 in one channel: RMS sqrt(1/6).
+        let half = Tensor::full([2, 3, 32, 32], -1.0, opts);
+        let _ = half.get(1).get(0).narrow(1, 0, 16).fill_(1.0);
+        let expected = (1.0f64 / 6.0).sqrt();
+        assert!((pixel_diversity(&half).unwrap() - expected).abs() < 1e-5);
+        assert!(pixel_diversity(&half.narrow(0, 0, 1)).is_err());
     }
 }

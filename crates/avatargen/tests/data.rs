@@ -8,7 +8,7 @@ use avatargen::data::labels::{read_dataset_json, write_dataset_json, Label};
 use avatargen::data::loader::{tensor_to_image, BatchLoader, LoaderOptions};
 use avatargen::data::posed::{iou, pose_labels, silhouette_mask};
 use avatargen::data::sampler::{view_yaw, YawRebalance};
-use avatargen::data::synth::{read_depth_png, synthesize, SynthOptions};
+use avatargen::data::synth::{read_depth_png, synthesize, CameraChoice, SynthOptions};
 use avatargen::data::{check_dataset, CheckOptions};
 use avatargen::io::images::{read_png, write_png, RgbImage};
 use avatargen_body::skeleton::MIRROR_JOINT;
@@ -688,5 +688,62 @@ fn collision_test_rejects_limbs_through_the_body() {
             i >= 2,
             "pose {i}: {contacts}"
         );
+    }
+}
+
+#[test]
+fn a_fixed_label_set_varies_only_in_clothes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut pose = avatargen_body::assets::asset_pose("a_pose").unwrap();
+    pose.betas = vec![0.5, -0.3, 0.0, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    synthesize(&SynthOptions {
+        out: dir.path().to_path_buf(),
+        count: 6,
+        resolution: 48,
+        seed: 4,
+        progress: false,
+        pose: Some(pose.clone()),
+        camera: CameraChoice::Front,
+        ..SynthOptions::default()
+    })
+    .unwrap();
+    let labels = read_dataset_json(&dir.path().join("dataset.json")).unwrap();
+    assert_eq!(labels.len(), 6);
+    let (_, first) = &labels[0];
+    // One camera, from the front (+Z side, looking towards −Z), and the given body.
+    let camera = first.camera();
+    assert!(camera.position()[2] > 1.0, "{:?}", camera.position());
+    assert!(camera.forward()[2] < -0.9, "{:?}", camera.forward());
+    for (name, label) in &labels {
+        assert_eq!(label.camera, first.camera, "{name}: camera differs");
+        assert_eq!(
+            label.body.to_vector(),
+            pose.to_vector(),
+            "{name}: body differs"
+        );
+    }
+    // The people differ all the same: no two images alike.
+    let images: Vec<RgbImage> = labels
+        .iter()
+        .map(|(name, _)| read_png(&dir.path().join(name)).unwrap())
+        .collect();
+    for i in 0..images.len() {
+        for j in i + 1..images.len() {
+            assert_ne!(
+                images[i].data, images[j].data,
+                "images {i} and {j} are the same"
+            );
+        }
+    }
+    // The whole dressed person stays in the frame: the border is background.
+    let masks: Vec<Vec<u8>> = labels
+        .iter()
+        .map(|(name, _)| read_mask(&dir.path().join(name.replace("images/", "masks/"))))
+        .collect();
+    for mask in &masks {
+        let side = 48;
+        let border =
+            (0..side).flat_map(|k| [k, (side - 1) * side + k, k * side, k * side + side - 1]);
+        assert!(border.map(|i| mask[i]).all(|m| m == 0));
     }
 }

@@ -1,7 +1,10 @@
 //! `avatargen data …`: parses flags and calls `avatargen::data`.
 
 use anyhow::{bail, Result};
-use avatargen::data::{check_dataset, synthesize, CheckOptions, OpenOptions, SynthOptions};
+use avatargen::data::{
+    check_dataset, synthesize, CameraChoice, CheckOptions, OpenOptions, SynthOptions,
+};
+use avatargen_body::BodyPose;
 use clap::Subcommand;
 use std::path::PathBuf;
 
@@ -31,6 +34,13 @@ pub enum DataCommand {
         /// Replace a dataset already in --out.
         #[arg(long)]
         overwrite: bool,
+        /// Every image in this body label (a JSON pose file, its betas included): with
+        /// `--camera front`, a set at one fixed label, where only clothes differ.
+        #[arg(long)]
+        pose: Option<PathBuf>,
+        /// `sampled` (a fashion-photo view per image) or `front` (one frontal view).
+        #[arg(long, default_value = "sampled")]
+        camera: CameraChoice,
     },
     /// Validate a dataset folder or zip, print its distributions, write a contact sheet.
     Check {
@@ -68,6 +78,8 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             background,
             loose_fraction,
             overwrite,
+            pose,
+            camera,
         } => {
             let [r, g, b] = background[..] else {
                 bail!("--background takes three values R,G,B (0-255)");
@@ -81,6 +93,8 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 background: [r, g, b],
                 loose_fraction,
                 overwrite,
+                pose: pose.map(|p| BodyPose::from_json_file(&p)).transpose()?,
+                camera,
                 ..SynthOptions::default()
             })?;
             eprintln!(

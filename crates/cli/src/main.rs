@@ -36,6 +36,11 @@ enum Command {
     Generate(GenerateArgs),
     /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
     Mesh(MeshArgs),
+    /// Measures of a generator: `diversity` (seeds at one label against the data's own).
+    Eval {
+        #[command(subcommand)]
+        what: EvalWhat,
+    },
     /// Benchmarks: `generator` (time per image by stage), `geometry` (queries/s).
     Bench {
         #[command(subcommand)]
@@ -106,6 +111,21 @@ struct TrainArgs {
     resume: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+}
+
+#[derive(Subcommand)]
+enum EvalWhat {
+    /// Pixel diversity of seeds rendered at the dataset's first label, beside the
+    /// dataset's own (make the data with `data synth --pose FILE --camera front`).
+    Diversity {
+        #[command(flatten)]
+        model: ModelSource,
+        /// Dataset folder or .zip whose first label the seeds are rendered at.
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, default_value_t = 32)]
+        seeds: usize,
+    },
 }
 
 #[derive(Subcommand)]
@@ -294,6 +314,21 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Bench { what } => bench(what),
+        Command::Eval { what } => match what {
+            EvalWhat::Diversity { model, data, seeds } => {
+                let model = model.load()?;
+                let dataset = avatargen::data::Dataset::open(&data, &Default::default())?;
+                let report = avatargen::evaluation::diversity_report(
+                    &model.generator,
+                    &model.context,
+                    &dataset,
+                    seeds,
+                    model.device(),
+                )?;
+                println!("{}", serde_json::to_string(&report)?);
+                Ok(())
+            }
+        },
         Command::Data { command } => data::run(command),
         Command::Train(args) => {
             let options = avatargen::training::TrainOptions {

@@ -34,4 +34,4 @@ pub use labels::{
 };
 pub use loader::{Batch, BatchLoader, LoaderOptions};
 pub use sampler::{view_yaw, YawRebalance};
-pub use synth::{synthesize, SynthOptions, SynthSummary};
+pub use synth::{synthesize, CameraChoice, SynthOptions, SynthSummary};

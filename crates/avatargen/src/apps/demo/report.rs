@@ -29,8 +29,8 @@ pub fn demo_html(report: &DemoReport) -> Result<String> {
 <style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}img{{max-width:100%;image-rendering:pixelated}}td,th{{padding:2px 10px}}</style></head><body>\
 <h1>avatargen demo</h1><p>{images} synthetic clothed people at {res}², the <code>tiny</code> config trained for {minutes:.1} minutes on this machine.</p>\
 <h2>Training curves</h2>{curves}\
-<h2>Before and after training</h2><table><tr><th></th><th>before</th><th>after</th></tr>{iou}{colour}</table>\
-<p>Mask IoU: rendered opacity &gt; 0.5 against the posed body's silhouette, over 8 labels. Colour distance: total variation between 4x4x4 RGB histograms of generated and training images (0 = same colours).</p>\
+<h2>Before and after training</h2><table><tr><th></th><th>before</th><th>after</th></tr>{iou}{holes}{colour}{diversity}</table>\
+<p>Mask IoU: rendered opacity &gt; 0.5 against the posed body's silhouette, over 8 labels. Holes: share of the silhouette's pixels rendered with opacity below 0.5. Colour distance: total variation between 4x4x4 RGB histograms of generated and training images (0 = same colours). Diversity: mean pairwise RMS distance (at 32², colours in [0, 1]) between {seeds} seeds rendered at the first training label; a generator that ignores its latent scores near 0.</p>\
 <h2>Avatars</h2><p>Rows seeds, columns views (A-pose).</p><img src=\"avatars/grid.png\"><p><img src=\"avatars/turntable_seed0000.gif\" width=\"192\"> <img src=\"avatars/turntable_seed0001.gif\" width=\"192\"></p>\
 <h2>Re-posing</h2><img src=\"reposing.gif\" width=\"192\"><h2>Re-shaping</h2><p>Columns: β0 −2, 0, +2 then β2 −2, +2.</p><img src=\"avatar_shapes.png\">\
 <h2>Mesh</h2><p><a href=\"avatar.glb\">avatar.glb</a> (marching cubes of d, coloured by the colour branch).</p>\
@@ -40,7 +40,10 @@ pub fn demo_html(report: &DemoReport) -> Result<String> {
         res = report.resolution,
         minutes = report.minutes,
         iou = row("mask IoU", before.mask_iou, after.mask_iou),
+        holes = row("holes in the body", before.hole_fraction, after.hole_fraction),
         colour = row("colour distance", before.colour_distance, after.colour_distance),
+        diversity = row("diversity across seeds", before.diversity, after.diversity),
+        seeds = crate::evaluation::DIVERSITY_SEEDS,
     ))
 }
 

@@ -19,6 +19,13 @@
 //! DIR/synth.json            settings and per-image attributes (pose kind, outfit, loose)
 //! ```
 //!
+//! # One fixed label
+//!
+//! `--pose FILE` gives every image that body label (pose and shape), and `--camera
+//! front` one frontal camera framed on the body alone: then only the clothes, hair and
+//! light differ from image to image. Such a set is the reference for a generator's
+//! diversity at a fixed label: the real data's own spread there.
+//!
 //! Pixel coordinates follow the camera convention (pixel (i, j) covers [i, i+1) x
 //! [j, j+1)). The mask and depth cover the whole dressed person (garments and hair
 //! included); `loose` in `synth.json` tells which images have geometry beyond the body.
@@ -72,6 +79,44 @@ pub struct SynthOptions {
     /// Write into a folder that already holds a dataset.
     pub overwrite: bool,
     pub progress: bool,
+    /// Every image in this body label (pose and shape) instead of sampled ones.
+    pub pose: Option<BodyPose>,
+    pub camera: CameraChoice,
+}
+
+/// Where each image's camera comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CameraChoice {
+    /// A fashion-photo view drawn per image ([`camera_sampler`]), framing the dressed
+    /// person.
+    #[default]
+    Sampled,
+    /// From the front, slightly above, framing the undressed posed body: with a fixed
+    /// pose, one camera label for the whole set.
+    Front,
+}
+
+impl std::str::FromStr for CameraChoice {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "sampled" => Ok(CameraChoice::Sampled),
+            "front" => Ok(CameraChoice::Front),
+            other => Err(format!("`{other}`: the camera is `sampled` or `front`")),
+        }
+    }
+}
+
+/// The frontal view of [`CameraChoice::Front`]: a portrait lens, the body filling 80% of
+/// the frame so loose garments stay inside it.
+fn front_view() -> ViewSpec {
+    ViewSpec {
+        yaw: 0.0,
+        pitch: 0.05,
+        fov_degrees: 20.0,
+        fill: 0.8,
+        offset: [0.0, 0.0],
+    }
 }
 
 impl Default for SynthOptions {
@@ -87,6 +132,8 @@ impl Default for SynthOptions {
             supersampling: 2,
             overwrite: false,
             progress: true,
+            pose: None,
+            camera: CameraChoice::Sampled,
         }
     }
 }
@@ -110,6 +157,8 @@ pub struct Person {
     pub view: ViewSpec,
     /// Light direction in camera terms (right, up) and the ambient share.
     pub light: [f32; 3],
+    /// A camera fixed in advance; `None`: [`frame_camera`] on the dressed person.
+    pub camera: Option<Camera>,
 }
 
 /// One rendered image and its ground truth.
@@ -137,6 +186,8 @@ pub struct Synthesizer {
     collision: CollisionModel,
     seed: u64,
     loose_fraction: f32,
+    pose: Option<BodyPose>,
+    camera: CameraChoice,
 }
 
 impl Synthesizer {
@@ -152,7 +203,16 @@ impl Synthesizer {
             collision,
             seed,
             loose_fraction,
+            pose: None,
+            camera: CameraChoice::Sampled,
         })
+    }
+
+    /// Every person in `pose` (its shape included), seen by `camera`.
+    pub fn with_label(mut self, pose: Option<BodyPose>, camera: CameraChoice) -> Self {
+        self.pose = pose;
+        self.camera = camera;
+        self
     }
 
     pub fn model(&self) -> &BodyModel {
@@ -166,8 +226,9 @@ impl Synthesizer {
     }
 
     /// The people of images `indices`: appearance and camera from one random stream,
-    /// poses redrawn from another until they pass the limits and the collision test.
-    pub fn people(&self, indices: &[usize]) -> Vec<Person> {
+    /// poses redrawn from another until they pass the limits and the collision test (or
+    /// the given label's pose and camera).
+    pub fn people(&self, indices: &[usize]) -> Result<Vec<Person>> {
         let mut people: Vec<Person> = indices
             .iter()
             .map(|&i| {
@@ -190,9 +251,31 @@ impl Synthesizer {
                     outfit,
                     view,
                     light,
+                    camera: None,
                 }
             })
             .collect();
+        if let Some(given) = &self.pose {
+            for person in people.iter_mut() {
+                person.pose = given.clone();
+                person.pose_kind = PoseKind::Given;
+            }
+        } else {
+            self.sample_poses(indices, &mut people);
+        }
+        if self.camera == CameraChoice::Front {
+            let poses: Vec<BodyPose> = people.iter().map(|p| p.pose.clone()).collect();
+            for (person, body) in people.iter_mut().zip(pose_batch(&self.model, &poses)) {
+                person.view = front_view();
+                person.camera = Some(frame_camera(&body.vertices, &person.view)?);
+            }
+        }
+        Ok(people)
+    }
+
+    /// Poses redrawn until they pass the limits and the collision test, else the
+    /// fallback pose.
+    fn sample_poses(&self, indices: &[usize], people: &mut [Person]) {
         let mut pose_rngs: Vec<ChaCha8Rng> = indices.iter().map(|&i| self.rng(i, 1)).collect();
         let mut pending: Vec<usize> = (0..people.len()).collect();
         for _ in 0..POSE_ATTEMPTS {
@@ -220,7 +303,6 @@ impl Synthesizer {
             people[k].pose = fallback_pose(&people[k].pose.betas);
             people[k].pose_kind = PoseKind::Fallback;
         }
-        people
     }
 
     fn sample_betas(&self, rng: &mut ChaCha8Rng) -> Vec<f32> {
@@ -312,7 +394,10 @@ fn render_one(
     colours.extend(dressed.extra.colours);
     let mut mesh = TriMesh::new(positions, triangles)?;
     mesh.compute_normals();
-    let camera = frame_camera(&mesh.positions, &person.view)?;
+    let camera = match person.camera {
+        Some(camera) => camera,
+        None => frame_camera(&mesh.positions, &person.view)?,
+    };
     let light = light_direction(&camera, person.light);
     let options = LambertOptions {
         light_direction: light,
@@ -439,7 +524,8 @@ pub fn synthesize(options: &SynthOptions) -> Result<SynthSummary> {
         std::fs::create_dir_all(out.join(sub))
             .with_context(|| format!("cannot create {}", out.join(sub).display()))?;
     }
-    let synth = Synthesizer::new(&options.model, options.seed, options.loose_fraction)?;
+    let synth = Synthesizer::new(&options.model, options.seed, options.loose_fraction)?
+        .with_label(options.pose.clone(), options.camera);
     let bar = if options.progress {
         ProgressBar::new(options.count as u64).with_style(ProgressStyle::with_template(
             "synth {bar:40} {pos}/{len} [{elapsed} < {eta}]",
@@ -453,7 +539,7 @@ pub fn synthesize(options: &SynthOptions) -> Result<SynthSummary> {
     let (mut loose, mut fallback) = (0, 0);
     let indices: Vec<usize> = (0..options.count).collect();
     for chunk in indices.chunks(CHUNK) {
-        let people = synth.people(chunk);
+        let people = synth.people(chunk)?;
         let rendered = synth.render(
             &people,
             options.resolution,
@@ -502,6 +588,11 @@ pub fn synthesize(options: &SynthOptions) -> Result<SynthSummary> {
         "model": options.model,
         "background": options.background,
         "loose_fraction": options.loose_fraction,
+        "pose": options.pose.as_ref().map(BodyPose::to_json),
+        "camera": match options.camera {
+            CameraChoice::Sampled => "sampled",
+            CameraChoice::Front => "front",
+        },
         "images": meta,
     });
     write_atomic(

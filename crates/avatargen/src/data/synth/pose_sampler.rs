@@ -62,11 +62,14 @@ pub enum PoseKind {
     ArmMotion,
     /// The safe pose used when every draw collided.
     Fallback,
+    /// A pose the user gave (`--pose`), the same for every image.
+    Given,
 }
 
 impl PoseKind {
     pub fn name(self) -> &'static str {
         match self {
+            PoseKind::Given => "given",
             PoseKind::Standing => "standing",
             PoseKind::Contrapposto => "contrapposto",
             PoseKind::Walking => "walking",
@@ -278,7 +281,7 @@ pub fn sample_pose(rng: &mut ChaCha8Rng, betas: &[f32]) -> (BodyPose, PoseKind) 
     };
     let mut global = chain(&[ry(normal(rng, 0.0, 0.12)), rx(normal(rng, 0.0, 0.02))]);
     match kind {
-        PoseKind::Standing | PoseKind::ArmMotion | PoseKind::Fallback => {
+        PoseKind::Standing | PoseKind::ArmMotion | PoseKind::Fallback | PoseKind::Given => {
             for side in [Side::Left, Side::Right] {
                 let leg = standing_leg(rng);
                 b.leg(side, &leg);
