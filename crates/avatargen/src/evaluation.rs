@@ -113,6 +113,10 @@ pub struct DiversityReport {
     pub real: f64,
     /// generated / real.
     pub ratio: f64,
+    /// Spread of the seeds' w at that label: the mean over w's dimensions of its
+    /// standard deviation across seeds, over w's RMS. Near 0, the mapping network
+    /// ignores z; large while `generated` is near 0, the synthesis or renderer does.
+    pub w_spread: f64,
     pub seeds: usize,
 }
 
@@ -140,10 +144,29 @@ pub fn diversity_report(
         device,
     )?)?;
     let real = pixel_diversity(&dataset_images(dataset, seeds)?)?;
+    let input = GeneratorInput::from_seeds(
+        &seed_list,
+        generator.config.generator.z_dim,
+        &[entry.label.camera],
+        &[entry.label.camera],
+        &[entry.label.body.to_vector()],
+        device,
+    )?;
+    let w = tch::no_grad(|| {
+        generator
+            .map(&input.z, &input.conditioning_camera, 1.0, false)
+            .select(1, 0)
+    });
+    let spread = w
+        .std_dim(0, true, false)
+        .mean(Kind::Float)
+        .double_value(&[]);
+    let rms = w.square().mean(Kind::Float).sqrt().double_value(&[]);
     Ok(DiversityReport {
         generated,
         real,
         ratio: generated / real.max(1e-12),
+        w_spread: spread / rms.max(1e-12),
         seeds,
     })
 }

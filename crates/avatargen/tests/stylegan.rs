@@ -4,7 +4,7 @@
 use avatargen::config::Config;
 use avatargen::model::superres::{SuperResolution, SuperResolutionConfig};
 use avatargen::stylegan::modulated::{
-    modulated_conv2d, modulated_conv2d_batched, modulated_conv2d_grouped,
+    modulated_conv2d, modulated_conv2d_batched, modulated_conv2d_grouped, Modulation,
 };
 use avatargen::stylegan::upfirdn::{
     conv2d_resample, downsample2d, normalised, upfirdn2d, upsample2d, FIR_TAPS,
@@ -160,22 +160,16 @@ fn modulated_conv_equals_per_sample_loop() {
     let styles = Tensor::randn([3, 4], opts);
     for demod in [true, false] {
         for up in [1, 2] {
-            let grouped = modulated_conv2d_grouped(&x, &weight, &styles, demod, up);
-            let batched = modulated_conv2d_batched(&x, &weight, &styles, demod, up);
-            assert!(modulated_conv2d(&x, &weight, &styles, demod, up).equal(&batched));
-            let single = modulated_conv2d(
-                &x.narrow(0, 1, 1),
-                &weight,
-                &styles.narrow(0, 1, 1),
-                demod,
-                up,
-            );
+            let m = Modulation::plain(demod, up);
+            let grouped = modulated_conv2d_grouped(&x, &weight, &styles, &m);
+            let batched = modulated_conv2d_batched(&x, &weight, &styles, &m);
+            assert!(modulated_conv2d(&x, &weight, &styles, &m).equal(&batched));
+            let single = modulated_conv2d(&x.narrow(0, 1, 1), &weight, &styles.narrow(0, 1, 1), &m);
             assert!(single.equal(&modulated_conv2d_grouped(
                 &x.narrow(0, 1, 1),
                 &weight,
                 &styles.narrow(0, 1, 1),
-                demod,
-                up
+                &m
             )));
             for s in 0..3 {
                 let w = &weight * styles.get(s).reshape([1, 4, 1, 1]);
@@ -205,7 +199,7 @@ fn demodulated_output_has_unit_variance() {
     let x = Tensor::randn([4, 64, 24, 24], opts);
     let weight = Tensor::randn([16, 64, 3, 3], opts);
     let styles = Tensor::randn([4, 64], opts) * 3.0 + 1.0;
-    let y = modulated_conv2d(&x, &weight, &styles, true, 1);
+    let y = modulated_conv2d(&x, &weight, &styles, &Modulation::plain(true, 1));
     // The zero-padded border sees fewer taps; the interior is exactly unit variance
     // in expectation.
     let inner = y.narrow(2, 1, 22).narrow(3, 1, 22);
@@ -593,7 +587,7 @@ fn channels_last_keeps_values_and_resampling_keeps_the_layout() {
     let w = Tensor::randn([4, 5, 3, 3], (Kind::Float, Device::Cpu));
     let styles = Tensor::randn([1, 5], (Kind::Float, Device::Cpu));
     for up in [1, 2] {
-        let out = modulated_conv2d(&one, &w, &styles, true, up);
+        let out = modulated_conv2d(&one, &w, &styles, &Modulation::plain(true, up));
         assert!(
             is_channels_last(&out),
             "up {up}: strides {:?}",

@@ -42,10 +42,7 @@ pub fn random_model(
     let v_template: Vec<f64> = (0..num_vertices * 3)
         .map(|_| rng.gen_range(-0.8..0.8))
         .collect();
-    let mut faces = Vec::new();
-    for t in 0..num_vertices.saturating_sub(2) {
-        faces.extend_from_slice(&[t as i64, t as i64 + 1, t as i64 + 2]);
-    }
+    let faces = strip_faces(num_vertices);
     let shapedirs = (0..num_vertices * 3 * num_betas)
         .map(|_| rng.gen_range(-0.05..0.05))
         .collect();
@@ -54,33 +51,11 @@ pub fn random_model(
             .map(|_| rng.gen_range(-0.01..0.01))
             .collect()
     });
-    let mut j_regressor = vec![0.0; NUM_JOINTS * num_vertices];
-    for j in 0..NUM_JOINTS {
-        let mut total = 0.0;
-        for _ in 0..4 {
-            let v = rng.gen_range(0..num_vertices);
-            let w: f64 = rng.gen_range(0.1..1.0);
-            j_regressor[j * num_vertices + v] += w;
-            total += w;
-        }
-        for v in 0..num_vertices {
-            j_regressor[j * num_vertices + v] /= total;
-        }
-    }
-    let mut weights = vec![0.0; num_vertices * NUM_JOINTS];
-    for v in 0..num_vertices {
-        let count = rng.gen_range(1..=3);
-        let mut total = 0.0;
-        for _ in 0..count {
-            let j = rng.gen_range(0..NUM_JOINTS);
-            let w: f64 = rng.gen_range(0.1..1.0);
-            weights[v * NUM_JOINTS + j] += w;
-            total += w;
-        }
-        for j in 0..NUM_JOINTS {
-            weights[v * NUM_JOINTS + j] /= total;
-        }
-    }
+    // Each joint regressed from 4 random vertices; each vertex skinned to 1-3 joints.
+    let j_regressor = sparse_rows(&mut rng, NUM_JOINTS, num_vertices, |_| 4);
+    let weights = sparse_rows(&mut rng, num_vertices, NUM_JOINTS, |rng| {
+        rng.gen_range(1..=3)
+    });
     ModelArrays {
         num_vertices,
         num_betas,
@@ -98,6 +73,35 @@ pub fn random_model(
 }
 
 /// Joint positions of a plausible standing skeleton (left side at +x), mirror-symmetric.
+/// A triangle strip over the vertices in order: (t, t + 1, t + 2), flat.
+fn strip_faces(num_vertices: usize) -> Vec<i64> {
+    (0..num_vertices.saturating_sub(2) as i64)
+        .flat_map(|t| [t, t + 1, t + 2])
+        .collect()
+}
+
+/// A (rows, columns) row-major matrix whose rows each sum to 1 over a few random
+/// columns (`count` of them, drawn per row, repeats adding up).
+fn sparse_rows(
+    rng: &mut ChaCha8Rng,
+    rows: usize,
+    columns: usize,
+    mut count: impl FnMut(&mut ChaCha8Rng) -> usize,
+) -> Vec<f64> {
+    let mut m = vec![0.0; rows * columns];
+    for row in m.chunks_exact_mut(columns) {
+        let mut total = 0.0;
+        for _ in 0..count(rng) {
+            let c = rng.gen_range(0..columns);
+            let w: f64 = rng.gen_range(0.1..1.0);
+            row[c] += w;
+            total += w;
+        }
+        row.iter_mut().for_each(|v| *v /= total);
+    }
+    m
+}
+
 pub fn symmetric_joints() -> [[f64; 3]; NUM_JOINTS] {
     let mut j = [[0.0; 3]; NUM_JOINTS];
     let left: [(usize, [f64; 3]); 9] = [
@@ -158,10 +162,7 @@ pub fn symmetric_model(seed: u64, half_vertices: usize, num_betas: usize) -> Mod
             }
         }
     }
-    let mut faces = Vec::new();
-    for t in 0..num_vertices.saturating_sub(2) {
-        faces.extend_from_slice(&[t as i64, t as i64 + 1, t as i64 + 2]);
-    }
+    let faces = strip_faces(num_vertices);
     ModelArrays {
         num_vertices,
         num_betas,
@@ -220,25 +221,28 @@ pub fn write_model_npz(path: &Path, arrays: &ModelArrays) -> std::io::Result<()>
     entries.retain(|(n, _, _)| !arrays.omit.contains(n));
     let mut npz = npyz::npz::NpzWriter::create(path)?;
     for (name, shape, data) in entries {
-        let integer = name == "f" || name == "kintree_table";
-        if integer {
+        if name == "f" || name == "kintree_table" {
             let ints: Vec<i64> = data.iter().map(|&x| x as i64).collect();
-            let mut w = npz
-                .array::<i64>(&name, Default::default())?
-                .default_dtype()
-                .shape(&shape)
-                .begin_nd()?;
-            w.extend(ints)?;
-            w.finish()?;
+            write_array(&mut npz, &name, &shape, ints)?;
         } else {
-            let mut w = npz
-                .array::<f64>(&name, Default::default())?
-                .default_dtype()
-                .shape(&shape)
-                .begin_nd()?;
-            w.extend(data)?;
-            w.finish()?;
+            write_array(&mut npz, &name, &shape, data)?;
         }
     }
     Ok(())
+}
+
+/// One array of an `.npz` in its element type.
+fn write_array<T: npyz::AutoSerialize, W: std::io::Write + std::io::Seek>(
+    npz: &mut npyz::npz::NpzWriter<W>,
+    name: &str,
+    shape: &[u64],
+    data: Vec<T>,
+) -> std::io::Result<()> {
+    let mut w = npz
+        .array::<T>(name, Default::default())?
+        .default_dtype()
+        .shape(shape)
+        .begin_nd()?;
+    w.extend(data)?;
+    w.finish()
 }

@@ -125,6 +125,10 @@ enum EvalWhat {
         data: PathBuf,
         #[arg(long, default_value_t = 32)]
         seeds: usize,
+        /// In a training checkpoint, the generator being trained instead of its
+        /// moving average.
+        #[arg(long)]
+        training_weights: bool,
     },
 }
 
@@ -315,8 +319,20 @@ fn main() -> Result<()> {
         }
         Command::Bench { what } => bench(what),
         Command::Eval { what } => match what {
-            EvalWhat::Diversity { model, data, seeds } => {
-                let model = model.load()?;
+            EvalWhat::Diversity {
+                model,
+                data,
+                seeds,
+                training_weights,
+            } => {
+                let model = match (&model.checkpoint, training_weights) {
+                    (Some(path), true) => LoadedGenerator::load_weights(
+                        path,
+                        avatargen::model::Weights::Training,
+                        tch::Device::cuda_if_available(),
+                    )?,
+                    _ => model.load()?,
+                };
                 let dataset = avatargen::data::Dataset::open(&data, &Default::default())?;
                 let report = avatargen::evaluation::diversity_report(
                     &model.generator,

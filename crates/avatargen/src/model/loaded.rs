@@ -5,12 +5,24 @@ use super::body_context::BodyContext;
 use super::generator::{GenerateOptions, Generator, GeneratorOutput};
 use super::input::GeneratorInput;
 use crate::config::Config;
-use crate::training::checkpoint::{self, named_variables, GENERATOR_PREFIX};
+use crate::training::checkpoint::{
+    self, named_variables, GENERATOR_PREFIX, TRAINING_GENERATOR_PREFIX,
+};
 use anyhow::Result;
 use avatargen_body::{BodyModel, BodyPose};
 use avatargen_geometry::camera::Camera;
 use std::path::Path;
 use tch::{nn, Device};
+
+/// Which generator of a training checkpoint to load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Weights {
+    /// The exponential moving average (what snapshots and `generate` show).
+    #[default]
+    Average,
+    /// The generator the optimiser updates.
+    Training,
+}
 
 pub struct LoadedGenerator {
     pub vs: nn::VarStore,
@@ -33,12 +45,23 @@ impl LoadedGenerator {
         })
     }
 
-    /// The generator of a checkpoint (its config comes from the file).
+    /// The generator of a checkpoint (its config comes from the file): in a training
+    /// checkpoint, the moving average.
     pub fn load(path: &Path, device: Device) -> Result<Self> {
+        Self::load_weights(path, Weights::Average, device)
+    }
+
+    /// The generator of a checkpoint, choosing in a training checkpoint between the
+    /// moving average and the weights being trained.
+    pub fn load_weights(path: &Path, weights: Weights, device: Device) -> Result<Self> {
         let file = checkpoint::read(path)?;
         let config = checkpoint::config_of(&file, path)?;
         let mut model = Self::random_init(&config, 0, device)?;
-        checkpoint::load_into(&file, GENERATOR_PREFIX, &mut model.vs, path)?;
+        let prefix = match weights {
+            Weights::Average => GENERATOR_PREFIX,
+            Weights::Training => TRAINING_GENERATOR_PREFIX,
+        };
+        checkpoint::load_into(&file, prefix, &mut model.vs, path)?;
         Ok(model)
     }
 

@@ -25,5 +25,5 @@ pub mod triplane;
 pub use body_context::{BodyContext, PosedBodies};
 pub use generator::{GenerateOptions, Generator, GeneratorOutput};
 pub use input::{latent, CameraLabel, GeneratorInput};
-pub use loaded::LoadedGenerator;
+pub use loaded::{LoadedGenerator, Weights};
 pub use neural_field::{FieldBatch, NeuralField};

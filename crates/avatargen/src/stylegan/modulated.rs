@@ -45,37 +45,41 @@ fn demod_coefficients(weight: &Tensor, styles: &Tensor) -> Tensor {
     (styles.square().matmul(&w2.tr()) + 1e-8).rsqrt()
 }
 
-/// Modulated convolution of `x` (B, I, H, W) with the shared `weight` (O, I, k, k) and
-/// per-sample `styles` (B, I): each sample's kernel is `weight * style`, normalised per
-/// output channel to unit L2 norm when `demodulate`. `up` = 2 upsamples as
-/// [`conv2d_resample`] does. Runs [`modulated_conv2d_grouped`] for a single sample and
-/// [`modulated_conv2d_batched`] otherwise (the faster one in each case).
-pub fn modulated_conv2d(
-    x: &Tensor,
-    weight: &Tensor,
-    styles: &Tensor,
-    demodulate: bool,
-    up: i64,
-) -> Tensor {
-    modulated_conv2d_scaled(x, weight, styles, demodulate, up, 1.0, None)
+/// How a modulated convolution treats its kernels and output: demodulation, x2
+/// upsampling, and an output gain and bias applied where they cost nothing (in the
+/// per-sample kernels and the convolution's own bias for one sample, in one fused
+/// multiply-add with the demodulation otherwise).
+#[derive(Debug, Clone, Copy)]
+pub struct Modulation<'a> {
+    pub demodulate: bool,
+    /// 1, or 2 to upsample as [`conv2d_resample`] does.
+    pub up: i64,
+    pub gain: f64,
+    pub bias: Option<&'a Tensor>,
 }
 
-/// `gain * modulated_conv2d(..) + bias`, with the gain and bias applied where they cost
-/// nothing: in the per-sample kernels and the convolution's own bias for one sample, in
-/// one fused multiply-add with the demodulation otherwise.
-pub fn modulated_conv2d_scaled(
-    x: &Tensor,
-    weight: &Tensor,
-    styles: &Tensor,
-    demodulate: bool,
-    up: i64,
-    gain: f64,
-    bias: Option<&Tensor>,
-) -> Tensor {
+impl Modulation<'static> {
+    /// No gain, no bias.
+    pub fn plain(demodulate: bool, up: i64) -> Self {
+        Modulation {
+            demodulate,
+            up,
+            gain: 1.0,
+            bias: None,
+        }
+    }
+}
+
+/// `gain * conv(x, weight * style) + bias` for `x` (B, I, H, W), the shared `weight`
+/// (O, I, k, k) and per-sample `styles` (B, I): each sample's kernel is
+/// `weight * style`, normalised per output channel to unit L2 norm when demodulating.
+/// Runs [`modulated_conv2d_grouped`] for a single sample and
+/// [`modulated_conv2d_batched`] otherwise (the faster one in each case).
+pub fn modulated_conv2d(x: &Tensor, weight: &Tensor, styles: &Tensor, m: &Modulation) -> Tensor {
     if x.size()[0] == 1 {
-        modulated_conv2d_grouped_scaled(x, weight, styles, demodulate, up, gain, bias)
+        modulated_conv2d_grouped(x, weight, styles, m)
     } else {
-        modulated_conv2d_batched_scaled(x, weight, styles, demodulate, up, gain, bias)
+        modulated_conv2d_batched(x, weight, styles, m)
     }
 }
 
@@ -84,26 +88,13 @@ pub fn modulated_conv2d_grouped(
     x: &Tensor,
     weight: &Tensor,
     styles: &Tensor,
-    demodulate: bool,
-    up: i64,
-) -> Tensor {
-    modulated_conv2d_grouped_scaled(x, weight, styles, demodulate, up, 1.0, None)
-}
-
-fn modulated_conv2d_grouped_scaled(
-    x: &Tensor,
-    weight: &Tensor,
-    styles: &Tensor,
-    demodulate: bool,
-    up: i64,
-    gain: f64,
-    bias: Option<&Tensor>,
+    m: &Modulation,
 ) -> Tensor {
     let (b, i, h, w, o, k) = check_shapes(x, weight, styles);
     // One (B, O, I) scale carries modulation, demodulation and gain, so the large
     // (B, O, I, k, k) kernel tensor is written once.
-    let s = styles.reshape([b, 1, i]) * gain;
-    let scale = if demodulate {
+    let s = styles.reshape([b, 1, i]) * m.gain;
+    let scale = if m.demodulate {
         s * demod_coefficients(weight, styles).reshape([b, o, 1])
     } else {
         s.expand([b, o, i], false)
@@ -113,11 +104,11 @@ fn modulated_conv2d_grouped_scaled(
     if b == 1 {
         // No reshapes: a reshape of a one-sample channels-last tensor keeps a batch stride
         // of C, which oneDNN reads as another layout and runs 5-7x slower.
-        return conv2d_resample_bias(x, &wt, bias, up, 1, 1);
+        return conv2d_resample_bias(x, &wt, m.bias, m.up, 1, 1);
     }
     // The grouped convolution has B * O outputs: the bias repeats per sample.
-    let bias = bias.map(|bias| bias.repeat([b]));
-    let y = conv2d_resample_bias(&x.reshape([1, b * i, h, w]), &wt, bias.as_ref(), up, 1, b);
+    let bias = m.bias.map(|bias| bias.repeat([b]));
+    let y = conv2d_resample_bias(&x.reshape([1, b * i, h, w]), &wt, bias.as_ref(), m.up, 1, b);
     let (_, _, oh, ow) = y.size4().unwrap();
     y.reshape([b, o, oh, ow])
 }
@@ -130,20 +121,7 @@ pub fn modulated_conv2d_batched(
     x: &Tensor,
     weight: &Tensor,
     styles: &Tensor,
-    demodulate: bool,
-    up: i64,
-) -> Tensor {
-    modulated_conv2d_batched_scaled(x, weight, styles, demodulate, up, 1.0, None)
-}
-
-fn modulated_conv2d_batched_scaled(
-    x: &Tensor,
-    weight: &Tensor,
-    styles: &Tensor,
-    demodulate: bool,
-    up: i64,
-    gain: f64,
-    bias: Option<&Tensor>,
+    m: &Modulation,
 ) -> Tensor {
     let (b, i, _, _, o, _) = check_shapes(x, weight, styles);
     let kind = x.kind();
@@ -151,21 +129,21 @@ fn modulated_conv2d_batched_scaled(
         &(x * cast(styles, kind).reshape([b, i, 1, 1])),
         weight,
         None,
-        up,
+        m.up,
         1,
         1,
     );
     // The coefficients are computed in float32 (a sum of many squares) and applied in
     // the activations' kind, with the bias, in one pass.
-    let scale = if demodulate {
-        demod_coefficients(weight, styles) * gain
+    let scale = if m.demodulate {
+        demod_coefficients(weight, styles) * m.gain
     } else {
-        Tensor::full([b, o], gain, (Kind::Float, x.device()))
+        Tensor::full([b, o], m.gain, (Kind::Float, x.device()))
     };
     let scale = cast(&scale, kind).reshape([b, o, 1, 1]);
-    match bias {
+    match m.bias {
         Some(bias) => cast(bias, kind).reshape([1, o, 1, 1]).addcmul(&y, &scale),
-        None if !demodulate && gain == 1.0 => y,
+        None if !m.demodulate && m.gain == 1.0 => y,
         None => y * scale,
     }
 }
@@ -264,7 +242,13 @@ impl ModulatedConv2d {
         // activation only.
         let gain = self.activation.default_gain();
         let bias = &self.bias * gain;
-        let y = modulated_conv2d_scaled(x, &self.weight, &styles, true, self.up, gain, Some(&bias));
+        let modulation = Modulation {
+            demodulate: true,
+            up: self.up,
+            gain,
+            bias: Some(&bias),
+        };
+        let y = modulated_conv2d(x, &self.weight, &styles, &modulation);
         let (b, _, h, w) = y.size4().unwrap();
         let y = match (&self.noise_strength, &self.noise_const, noise_mode) {
             (Some(strength), _, NoiseMode::Random) => {
@@ -331,6 +315,10 @@ impl ToRgb {
     pub fn forward(&self, x: &Tensor, w: &Tensor) -> Tensor {
         // Without demodulation the He gain goes on the styles (cheaper than the weight).
         let styles = self.affine.forward(w) * self.weight_gain;
-        modulated_conv2d_scaled(x, &self.weight, &styles, false, 1, 1.0, Some(&self.bias))
+        let modulation = Modulation {
+            bias: Some(&self.bias),
+            ..Modulation::plain(false, 1)
+        };
+        modulated_conv2d(x, &self.weight, &styles, &modulation)
     }
 }

@@ -20,6 +20,8 @@ pub const CONFIG_KEY: &str = "config";
 /// Prefix of the generator's tensors (the EMA generator in training checkpoints), which
 /// every checkpoint holds.
 pub const GENERATOR_PREFIX: &str = "generator";
+/// Prefix of the generator being trained (not averaged), in training checkpoints only.
+pub const TRAINING_GENERATOR_PREFIX: &str = "generator_train";
 
 /// The metadata of a checkpoint of `config`: the format tag, the config, and `extra`
 /// entries (a training run's counters).

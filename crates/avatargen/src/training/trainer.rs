@@ -2,7 +2,7 @@
 //! optimisers and the counters, saved into one checkpoint and resumed exactly.
 
 use super::adam::Adam;
-use super::checkpoint::{self, named_variables, GENERATOR_PREFIX};
+use super::checkpoint::{self, named_variables, GENERATOR_PREFIX, TRAINING_GENERATOR_PREFIX};
 use crate::config::Config;
 use crate::discriminator::{Discriminator, DiscriminatorConfig};
 use crate::model::{BodyContext, Generator};
@@ -12,7 +12,6 @@ use std::path::Path;
 use tch::{nn, Device};
 
 /// Prefixes of the other tensors of a training checkpoint.
-const TRAINING_GENERATOR_PREFIX: &str = "generator_train";
 const DISCRIMINATOR_PREFIX: &str = "discriminator";
 const ADAM_G_PREFIX: &str = "adam_g";
 const ADAM_D_PREFIX: &str = "adam_d";
