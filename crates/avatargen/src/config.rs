@@ -140,6 +140,12 @@ pub struct TrainConfig {
     pub adam_betas: [f64; 2],
     /// Half-life of the generator EMA in thousands of images.
     pub ema_kimg: f64,
+    /// StyleGAN2-ADA's EMA ramp-up: while fewer than ema_kimg / ema_rampup thousand
+    /// images have been seen, the half-life is ema_rampup times the images seen, so the
+    /// average does not hold on to the first, random generators. None: the full
+    /// half-life from the start (configs written before this field).
+    #[serde(default)]
+    pub ema_rampup: Option<f64>,
     /// Neural rendering grows from `neural_resolution` to `neural_resolution_final` here.
     pub growth_kimg: f64,
     /// Probability that the render camera and body differ from the conditioning ones.
@@ -241,6 +247,7 @@ impl Config {
                 lr_discriminator: 2e-3,
                 adam_betas: [0.0, 0.99],
                 ema_kimg: 5.0,
+                ema_rampup: None,
                 growth_kimg: 2000.0,
                 swap_probability: 0.5,
                 flip: true,
@@ -369,6 +376,11 @@ impl Config {
         }
         if t.mbstd_channels == 0 {
             return Err("train.mbstd_channels must be at least 1".into());
+        }
+        if let Some(r) = t.ema_rampup {
+            if r.is_nan() || r <= 0.0 {
+                return Err("train.ema_rampup must be positive when given".into());
+            }
         }
         if t.batch_size == 0 {
             return Err("train.batch_size must be at least 1".into());

@@ -9,6 +9,15 @@ pub fn decay(batch: usize, half_life_kimg: f64) -> f64 {
     0.5f64.powf(batch as f64 / (half_life_kimg * 1000.0).max(1e-8))
 }
 
+/// The half-life in thousands of images after `images_seen` images: `ema_kimg`, or
+/// with a ramp-up at most `rampup` times the images seen so far.
+pub fn half_life_kimg(ema_kimg: f64, rampup: Option<f64>, images_seen: u64) -> f64 {
+    match rampup {
+        Some(r) => ema_kimg.min(images_seen as f64 / 1000.0 * r),
+        None => ema_kimg,
+    }
+}
+
 /// Moves every trainable variable of `ema` towards `source` by 1 − `beta`; buffers that
 /// are not trained (w_avg) are copied as they are.
 pub fn update(ema: &nn::VarStore, source: &nn::VarStore, beta: f64) {
@@ -35,6 +44,16 @@ mod tests {
         // 500 steps of 2 images = 1 kimg: the weight of the start is one half.
         let beta = decay(2, 1.0);
         assert!((beta.powi(500) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rampup_shortens_the_early_half_life() {
+        assert_eq!(half_life_kimg(0.5, None, 100), 0.5);
+        assert_eq!(half_life_kimg(0.5, Some(0.05), 0), 0.0);
+        assert!((half_life_kimg(0.5, Some(0.05), 2000) - 0.1).abs() < 1e-12);
+        assert_eq!(half_life_kimg(0.5, Some(0.05), 20_000), 0.5);
+        // No half-life at all: the average is the generator itself.
+        assert_eq!(decay(8, 0.0), 0.0);
     }
 
     #[test]

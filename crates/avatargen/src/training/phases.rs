@@ -298,7 +298,9 @@ impl Trainer {
         self.adam_d.update(&self.discriminators.vs);
         let seconds_discriminator = started.elapsed().as_secs_f64();
 
-        let beta = ema::decay(batch_size as usize, self.config.train.ema_kimg);
+        let t = &self.config.train;
+        let half_life = ema::half_life_kimg(t.ema_kimg, t.ema_rampup, self.images_seen);
+        let beta = ema::decay(batch_size as usize, half_life);
         ema::update(&self.ema_vs, &self.generator_vs, beta);
         self.step += 1;
         self.images_seen += batch_size as u64;
