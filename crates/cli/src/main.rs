@@ -36,7 +36,8 @@ enum Command {
     Generate(GenerateArgs),
     /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
     Mesh(MeshArgs),
-    /// Measures of a generator: `diversity` (seeds at one label against the data's own).
+    /// Measures of a generator: `measures` (the demo's), `diversity` (seeds at one label
+    /// against the data's own).
     Eval {
         #[command(subcommand)]
         what: EvalWhat,
@@ -115,6 +116,17 @@ struct TrainArgs {
 
 #[derive(Subcommand)]
 enum EvalWhat {
+    /// The demo's measures of a checkpoint on a dataset: mask IoU, holes in the body,
+    /// colour distance, diversity across seeds (JSON).
+    Measures {
+        #[command(flatten)]
+        model: ModelSource,
+        #[arg(long)]
+        data: PathBuf,
+        /// Labels (and images) of the dataset to render.
+        #[arg(long, default_value_t = 8)]
+        labels: usize,
+    },
     /// Pixel diversity of seeds rendered at the dataset's first label, beside the
     /// dataset's own (make the data with `data synth --pose FILE --camera front`).
     Diversity {
@@ -319,6 +331,23 @@ fn main() -> Result<()> {
         }
         Command::Bench { what } => bench(what),
         Command::Eval { what } => match what {
+            EvalWhat::Measures {
+                model,
+                data,
+                labels,
+            } => {
+                let model = model.load()?;
+                let dataset = avatargen::data::Dataset::open(&data, &Default::default())?;
+                let measures = avatargen::evaluation::evaluate(
+                    &model.generator,
+                    &model.context,
+                    &dataset,
+                    labels,
+                    model.device(),
+                )?;
+                println!("{}", serde_json::to_string(&measures)?);
+                Ok(())
+            }
             EvalWhat::Diversity {
                 model,
                 data,
