@@ -60,7 +60,7 @@ pub fn pixel_diversity(images: &Tensor) -> Result<f64> {
 }
 
 /// The images of `seeds` at one label (conditioning and render camera alike), at
-/// truncation 1, in batches of 8.
+/// truncation 1, in batches of 8, with each seed's w (seeds, w_dim).
 pub fn images_at_label(
     generator: &Generator,
     context: &BodyContext,
@@ -68,9 +68,10 @@ pub fn images_at_label(
     body: &[f32],
     seeds: &[u64],
     device: Device,
-) -> Result<Tensor> {
+) -> Result<(Tensor, Tensor)> {
     let options = GenerateOptions::inference(&generator.config, 1.0);
     let mut images = Vec::new();
+    let mut ws = Vec::new();
     for chunk in seeds.chunks(8) {
         let input = GeneratorInput::from_seeds(
             chunk,
@@ -82,8 +83,9 @@ pub fn images_at_label(
         )?;
         let out = tch::no_grad(|| generator.forward(context, &input, &options))?;
         images.push(out.image.to_device(Device::Cpu));
+        ws.push(out.ws.select(1, 0).to_device(Device::Cpu));
     }
-    Ok(Tensor::cat(&images, 0))
+    Ok((Tensor::cat(&images, 0), Tensor::cat(&ws, 0)))
 }
 
 /// The first `n` images of `dataset` as (n, 3, H, W) in [−1, 1].
@@ -135,28 +137,16 @@ pub fn diversity_report(
         .first()
         .ok_or_else(|| anyhow::anyhow!("the dataset is empty"))?;
     let seed_list: Vec<u64> = (0..seeds as u64).collect();
-    let generated = pixel_diversity(&images_at_label(
+    let (images, w) = images_at_label(
         generator,
         context,
         &entry.label.camera,
         &entry.label.body.to_vector(),
         &seed_list,
         device,
-    )?)?;
-    let real = pixel_diversity(&dataset_images(dataset, seeds)?)?;
-    let input = GeneratorInput::from_seeds(
-        &seed_list,
-        generator.config.generator.z_dim,
-        &[entry.label.camera],
-        &[entry.label.camera],
-        &[entry.label.body.to_vector()],
-        device,
     )?;
-    let w = tch::no_grad(|| {
-        generator
-            .map(&input.z, &input.conditioning_camera, 1.0, false)
-            .select(1, 0)
-    });
+    let generated = pixel_diversity(&images)?;
+    let real = pixel_diversity(&dataset_images(dataset, seeds)?)?;
     let spread = w
         .std_dim(0, true, false)
         .mean(Kind::Float)
@@ -229,7 +219,7 @@ pub fn evaluate(
     }
     let real = dataset_images(dataset, entries.len())?;
     let seeds: Vec<u64> = (0..DIVERSITY_SEEDS as u64).collect();
-    let at_label = images_at_label(
+    let (at_label, _) = images_at_label(
         generator,
         context,
         &entries[0].label.camera,

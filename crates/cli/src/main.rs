@@ -139,7 +139,7 @@ enum EvalWhat {
         seeds: usize,
         /// In a training checkpoint, the generator being trained instead of its
         /// moving average.
-        #[arg(long)]
+        #[arg(long, requires = "checkpoint")]
         training_weights: bool,
     },
 }

@@ -67,15 +67,9 @@ pub fn project(cameras: &Tensor, points: &Tensor, resolution: i64) -> Tensor {
     projected.narrow(1, 0, 2) / z * resolution as f64
 }
 
-/// Pixel position (B, 2) of each body's head joint in images of `resolution`, seen by
-/// `cameras` (B, 25), for body vectors (B, 86): the centre of the face crop.
-pub fn head_centres(
-    model: &BodyModel,
-    cameras: &Tensor,
-    bodies: &Tensor,
-    resolution: i64,
-) -> Tensor {
+/// The head joint (B, 3) of each of (B, 86) body vectors, in world space: the centre of
+/// the face crop, once [`project`]ed by a camera.
+pub fn head_joints(model: &BodyModel, bodies: &Tensor) -> Tensor {
     let params = BodyParams::from_vectors(&bodies.to_kind(Kind::Float));
-    let head = tch::no_grad(|| model.forward(&params).joints.select(1, HEAD as i64));
-    project(cameras, &head, resolution)
+    tch::no_grad(|| model.forward(&params).joints.select(1, HEAD as i64))
 }

@@ -14,7 +14,7 @@ pub mod minibatch_std;
 pub mod residual;
 
 pub use dual::dual_input;
-pub use face::{crop_resize, face_crop_size, face_resolution, head_centres, project};
+pub use face::{crop_resize, face_crop_size, face_resolution, head_joints, project};
 pub use minibatch_std::{mbstd_group_size, minibatch_std};
 pub use residual::{Discriminator, DiscriminatorBlock, DiscriminatorEpilogue};
 

@@ -14,7 +14,9 @@ use super::ema;
 use super::losses;
 use super::trainer::{Discriminators, Trainer};
 use crate::config::LossConfig;
-use crate::discriminator::{crop_resize, dual_input, face_crop_size, head_centres, Discriminator};
+use crate::discriminator::{
+    crop_resize, dual_input, face_crop_size, head_joints, project, Discriminator,
+};
 use crate::model::{GenerateOptions, GeneratorInput, GeneratorOutput};
 use crate::rendering::SampleData;
 use crate::stylegan::upfirdn::resize_bilinear_aa;
@@ -219,12 +221,13 @@ impl Trainer {
         let shuffled =
             cameras.index_select(0, &Tensor::randperm(batch, (Kind::Int64, self.device)));
         let render_cameras = shuffled.where_self(&swap.unsqueeze(1), &cameras);
-        let model = &self.context.model;
+        // One body forward pass serves both crops: only the cameras differ.
+        let heads = head_joints(&self.context.model, &bodies);
         StepBatch {
             fake_condition: Tensor::cat(&[&render_cameras, &bodies], 1),
             real_condition: Tensor::cat(&[&cameras, &bodies], 1),
-            fake_heads: head_centres(model, &render_cameras, &bodies, resolution),
-            real_heads: head_centres(model, &cameras, &bodies, resolution),
+            fake_heads: project(&render_cameras, &heads, resolution),
+            real_heads: project(&cameras, &heads, resolution),
             neural_resolution: self.neural_resolution(),
             real,
             cameras,

@@ -145,11 +145,11 @@ impl Trainer {
                 )
             })
         };
-        let adam_steps = parse_adam_steps(field("adam_steps")?).with_context(|| {
+        let adam_text = field("adam_steps")?;
+        let adam_steps = parse_adam_steps(adam_text).with_context(|| {
             format!(
-                "{}: training `adam_steps` = {:?} is not two optimiser step counts",
-                path.display(),
-                file.metadata["adam_steps"]
+                "{}: training `adam_steps` = {adam_text:?} is not two optimiser step counts",
+                path.display()
             )
         })?;
         let seed = number("seed")?;
