@@ -167,6 +167,21 @@ pub struct LossConfig {
     pub prior_space: PriorSpace,
     /// κ of w(x) = exp(−d_o²/κ), metres².
     pub prior_kappa: f64,
+    /// Weight of the appearance-diversity term: MSGAN's mode seeking on the raw renders
+    /// of pairs of seeds at one label ([`crate::training::losses::appearance_diversity`];
+    /// on, the fakes of a batch come in such pairs). Not in the paper, 0 there. Absent in
+    /// older configs: 0.
+    #[serde(default)]
+    pub appearance_diversity: f64,
+    /// The term's cap τ: pairs of seeds whose raw renders differ by more than τ per unit
+    /// of latent distance (mean absolute difference of [−1, 1] pixels weighted by the
+    /// shared opacity, over that of the latents) are pushed no further apart.
+    #[serde(default = "default_appearance_diversity_cap")]
+    pub appearance_diversity_cap: f64,
+}
+
+fn default_appearance_diversity_cap() -> f64 {
+    0.1
 }
 
 /// Optimisation and discriminator settings (paper appendix; EG3D where it is silent).
@@ -292,6 +307,8 @@ impl Config {
                 body_sdf_prior: true,
                 prior_space: PriorSpace::Observation,
                 prior_kappa: 0.01,
+                appearance_diversity: 0.0,
+                appearance_diversity_cap: default_appearance_diversity_cap(),
             },
             train: TrainConfig {
                 batch_size: 16,
@@ -351,6 +368,9 @@ impl Config {
         t.disc_mapping_layers = 2;
         t.snapshot_kimg = 1.0;
         t.disc_bf16_blocks = 0;
+        // Without it the seeds collapse to one appearance within 2 kimg at this size
+        // (issue 17; docs/evaluation.md, "The cause and the fix").
+        c.loss.appearance_diversity = 2.0;
         c
     }
 
@@ -430,6 +450,13 @@ impl Config {
         }
         if t.mbstd_channels == 0 {
             return Err("train.mbstd_channels must be at least 1".into());
+        }
+        let l = &self.loss;
+        if !(l.appearance_diversity >= 0.0 && l.appearance_diversity.is_finite()) {
+            return Err("loss.appearance_diversity must be a finite number ≥ 0".into());
+        }
+        if !(l.appearance_diversity_cap > 0.0 && l.appearance_diversity_cap.is_finite()) {
+            return Err("loss.appearance_diversity_cap must be a finite number > 0".into());
         }
         if let Some(r) = t.ema_rampup {
             if r.is_nan() || r <= 0.0 {
@@ -576,10 +603,15 @@ mod tests {
             ("train", "disc_mapping_lr_multiplier"),
             ("train", "mbstd_group"),
             ("train", "mbstd_channels"),
+            ("loss", "appearance_diversity"),
+            ("loss", "appearance_diversity_cap"),
         ] {
             value[section].as_object_mut().unwrap().remove(key).unwrap();
         }
         let back: Config = serde_json::from_value(value).unwrap();
-        assert_eq!(back, Config::tiny());
+        // A run from before the appearance-diversity term was trained without it.
+        let mut expected = Config::tiny();
+        expected.loss.appearance_diversity = 0.0;
+        assert_eq!(back, expected);
     }
 }

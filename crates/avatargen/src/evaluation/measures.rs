@@ -7,6 +7,7 @@
 use crate::apps::cameras::turntable_cameras;
 use crate::data::posed::{iou, pose_labels, silhouette_mask};
 use crate::data::{Dataset, Entry, Label};
+use crate::model::neural_field::canonical_surface_points;
 use crate::model::{BodyContext, CameraLabel, GenerateOptions, Generator, GeneratorInput};
 use crate::stylegan::upfirdn::resize_bilinear_aa;
 use crate::stylegan::NoiseMode;
@@ -70,7 +71,7 @@ pub struct SeedsAtLabel {
     pub raw_rgb: Tensor,
     /// (seeds, w_dim).
     pub w: Tensor,
-    /// (seeds, 3 · C · R_t²), the canonical tri-planes flattened.
+    /// (seeds, 3, C, R_t, R_t), the canonical tri-planes.
     pub planes: Tensor,
 }
 
@@ -118,7 +119,7 @@ pub fn images_at_label(
         images.push(out.image.to_device(Device::Cpu));
         raw.push(out.raw_rgb.to_device(Device::Cpu));
         ws.push(out.ws.select(1, 0).to_device(Device::Cpu));
-        planes.push(out.planes.flatten(1, -1).to_device(Device::Cpu));
+        planes.push(out.planes.to_device(Device::Cpu));
     }
     Ok(SeedsAtLabel {
         images: Tensor::cat(&images, 0),
@@ -168,6 +169,11 @@ pub struct DiversityReport {
     pub triplane_spread: f64,
     /// RMS of the tri-plane features: the scale the decoders see them at.
     pub triplane_rms: f64,
+    /// Mean over pairs of seeds of the mean absolute difference of their raw colours
+    /// (in [0, 1]) at the same canonical surface points, decoded from their tri-planes:
+    /// near 0 while `triplane_spread` is large, the colour decoder ignores the seeds'
+    /// differences; large while `raw` is small, the rendering loses them.
+    pub surface_colour: f64,
     /// [`pixel_diversity`] of one seed at the same label but conditioned on cameras all
     /// around the body (rendered from the label's camera as before). Appearance has no reason to follow the camera: well
     /// above `generated`, the generator encodes appearance in its camera conditioning
@@ -242,17 +248,37 @@ pub fn diversity_report(
         ratio: generated / real.max(1e-12),
         raw: pixel_diversity(&at.raw_rgb)?,
         w_spread: relative_spread(&at.w),
-        triplane_spread: relative_spread(&at.planes),
+        triplane_spread: relative_spread(&at.planes.flatten(1, -1)),
         triplane_rms: at
             .planes
             .square()
             .mean(Kind::Float)
             .sqrt()
             .double_value(&[]),
+        surface_colour: surface_colour_diversity(generator, context, &at.planes),
         across_conditioning: pixel_diversity(&one_seed.images)?,
         across_noise: pixel_diversity(&noisy.images)?,
         seeds,
     })
+}
+
+/// [`DiversityReport::surface_colour`] of tri-planes (B, 3, C, R, R).
+fn surface_colour_diversity(generator: &Generator, context: &BodyContext, planes: &Tensor) -> f64 {
+    let planes = planes.to_device(context.device());
+    let points = canonical_surface_points(context, 2048);
+    let colours = tch::no_grad(|| {
+        generator
+            .field
+            .canonical_colours(context, &planes, &points)
+            .to_kind(Kind::Float)
+    });
+    let b = colours.size()[0];
+    let flat = colours.reshape([b, -1]);
+    let gaps = (flat.unsqueeze(1) - flat.unsqueeze(0))
+        .abs()
+        .mean_dim(-1, false, Kind::Float);
+    // The diagonal is zero: the mean over ordered pairs i ≠ j.
+    gaps.sum(Kind::Float).double_value(&[]) / (b * (b - 1)).max(1) as f64
 }
 
 /// Normalised 4x4x4 RGB histogram of (B, 3, H, W) images in [−1, 1].

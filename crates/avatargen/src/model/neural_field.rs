@@ -15,7 +15,7 @@ use crate::timing::{stage, Stage};
 use anyhow::Result;
 use avatargen_body::tensors::tensor_to_points;
 use avatargen_geometry::vec3::Vec3;
-use tch::{nn, Tensor};
+use tch::{nn, Kind, Tensor};
 
 /// The learned parts of the field that live beside the tri-plane.
 #[derive(Debug)]
@@ -85,6 +85,38 @@ impl NeuralField {
             }
         };
         (sigma, sdf, self.colour.forward(&triplane))
+    }
+}
+
+/// Up to `count` vertices of the canonical body, evenly spaced through its vertex list,
+/// as (N, 3) on the body model's device: points on the canonical avatar's surface (where
+/// Δd is small) at which every seed's colours can be compared.
+pub fn canonical_surface_points(context: &BodyContext, count: usize) -> Tensor {
+    let vertices = &context.canonical.vertices;
+    let total = vertices.size()[0];
+    let step = (total / count.max(1) as i64).max(1);
+    let index = Tensor::arange_start_step(0, total, step, (Kind::Int64, vertices.device()));
+    vertices.index_select(0, &index.narrow(0, 0, index.size()[0].min(count as i64)))
+}
+
+impl NeuralField {
+    /// The raw RGB (B, N, 3) in [0, 1] that the colour branch gives each body's tri-plane
+    /// (B, 3, C, R, R) at the same canonical points (N, 3): the seeds' appearances before
+    /// any rendering.
+    pub fn canonical_colours(
+        &self,
+        context: &BodyContext,
+        planes: &Tensor,
+        canonical: &Tensor,
+    ) -> Tensor {
+        let batch = planes.size()[0];
+        let in_box = context
+            .canonical
+            .bounding_box
+            .to_box(&canonical.to_kind(planes.kind()));
+        let points = in_box.unsqueeze(0).expand([batch, -1, -1], false);
+        let features = sample_triplane(planes, &points);
+        self.colour.forward(&features).narrow(-1, 0, 3)
     }
 }
 
@@ -238,5 +270,43 @@ mod tests {
                 < 1e-6
         );
         assert!(f1.allclose(&f2, 1e-6, 1e-6, false));
+    }
+
+    #[test]
+    fn canonical_colours_are_each_bodys_decoded_raw_rgb_at_surface_points() {
+        let context = BodyContext::new(BodyModel::load_named("default").unwrap()).unwrap();
+        let config = Config::tiny();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let field = NeuralField::new(vs.root(), &config);
+        tch::manual_seed(2);
+        let c = config.generator.triplane_channels as i64;
+        let r = config.generator.triplane_resolution as i64;
+        let planes = Tensor::randn([2, 3, c, r, r], (Kind::Float, Device::Cpu));
+        let points = canonical_surface_points(&context, 40);
+        assert_eq!(points.size(), [40, 3]);
+        // Every point is a canonical vertex.
+        let vertices = &context.canonical.vertices;
+        let nearest = (points.unsqueeze(1) - vertices.unsqueeze(0))
+            .square()
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .min_dim(1, false)
+            .0;
+        assert!(nearest.max().double_value(&[]) < 1e-12);
+        let colours = field.canonical_colours(&context, &planes, &points);
+        assert_eq!(colours.size(), [2, 40, 3]);
+        for b in 0..2 {
+            let (_, _, f) = field.decode(
+                &context,
+                &planes.narrow(0, b, 1),
+                &points,
+                &Tensor::zeros([40], (Kind::Float, Device::Cpu)),
+            );
+            assert!(colours
+                .get(b)
+                .allclose(&f.narrow(-1, 0, 3), 1e-6, 1e-6, false));
+        }
+        // Different tri-planes decode to different colours.
+        let gap = (colours.get(0) - colours.get(1)).abs().mean(Kind::Float);
+        assert!(gap.double_value(&[]) > 1e-3);
     }
 }

@@ -71,6 +71,42 @@ pub fn sdf_prior(sdf: &Tensor, body_sdf: &Tensor, kappa: f64) -> Tensor {
     mean_or_zero(&(weight * (sdf - body_sdf).abs()))
 }
 
+/// Appearance diversity (MSGAN's mode-seeking term, restricted to the body): for each
+/// pair of seeds rendered at one label, samples 2k and 2k + 1 of `images` (B, C, H, W)
+/// with opacities `masks` (B, 1, H, W) and latents `z` (B, Z), the mean over pixels of
+/// their absolute difference weighted by the smaller of their two opacities (held
+/// constant), over the mean absolute difference of their latents, capped at `cap`; the
+/// loss is minus its mean over the pairs. The weight asks for different appearances
+/// where both seeds have a body, not for different silhouettes: without it the cheapest
+/// way to differ is to leave the body. Seeds that render alike gain nothing; pairs that
+/// differ by `cap` per unit of latent distance get no further push. An odd last sample
+/// is in no pair; fewer than two samples: 0.
+pub fn appearance_diversity(images: &Tensor, masks: &Tensor, z: &Tensor, cap: f64) -> Tensor {
+    let pairs = images.size()[0] / 2;
+    let kind = images.kind();
+    if pairs == 0 {
+        return Tensor::zeros([], (kind, images.device()));
+    }
+    let paired = |t: &Tensor| {
+        let size = t.size();
+        let mut shape = vec![pairs, 2];
+        shape.extend_from_slice(&size[1..]);
+        let t = t.narrow(0, 0, 2 * pairs).reshape(shape.as_slice());
+        (t.select(1, 0), t.select(1, 1))
+    };
+    let (a, b) = paired(images);
+    let (ma, mb) = paired(&masks.detach().to_kind(kind));
+    let shared = ma.minimum(&mb);
+    let image_gap = ((a - b).abs() * shared)
+        .reshape([pairs, -1])
+        .mean_dim(-1, false, kind);
+    let (za, zb) = paired(&z.to_kind(kind));
+    let latent_gap = (za - zb).abs().mean_dim(-1, false, kind);
+    -(image_gap / latent_gap.clamp_min(1e-12))
+        .clamp_max(cap)
+        .mean(kind)
+}
+
 fn mean_or_zero(t: &Tensor) -> Tensor {
     if t.numel() == 0 {
         Tensor::zeros([], (Kind::Float, t.device()))
@@ -119,6 +155,67 @@ mod tests {
         let kappa = 0.01;
         let expected = (1.0 * 0.1 + (-0.01f64 / kappa).exp() * 0.1) / 2.0;
         close(&sdf_prior(&d, &d_o, kappa), expected);
+    }
+
+    #[test]
+    fn appearance_diversity_by_hand() {
+        // Five one-channel images of 1 x 2 pixels: pairs (0, 1) and (2, 3); 4 is alone.
+        let images = t(&[0.0, 0.0, 0.2, 0.4, 0.5, 0.5, 0.5, 0.7, 9.0, 9.0]).view([5, 1, 1, 2]);
+        let full = Tensor::ones([5, 1, 1, 2], (Kind::Double, Device::Cpu));
+        let z = t(&[0.0, 0.0, 1.0, 1.0, 0.0, 2.0, 0.0, 0.0, 5.0, 5.0]).view([5, 2]);
+        // Pair (0, 1): images (0.2 + 0.4) / 2 = 0.3 over latents 1 → 0.3;
+        // pair (2, 3): (0 + 0.2) / 2 = 0.1 over (0 + 2) / 2 = 1 → 0.1.
+        close(
+            &appearance_diversity(&images, &full, &z, 10.0),
+            -(0.3 + 0.1) / 2.0,
+        );
+        // The cap bounds each pair.
+        close(
+            &appearance_diversity(&images, &full, &z, 0.25),
+            -(0.25 + 0.1) / 2.0,
+        );
+        // Pixels weigh by the smaller opacity of the pair: pair (0, 1) with opacities
+        // (1, 0.5) and (0.25, 1) counts 0.25 · 0.2 and 0.5 · 0.4 → (0.05 + 0.2) / 2.
+        let masks = t(&[1.0, 0.5, 0.25, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]).view([5, 1, 1, 2]);
+        close(
+            &appearance_diversity(&images, &masks, &z, 10.0),
+            -(0.125 + 0.1) / 2.0,
+        );
+        // A silhouette difference alone (where one seed has no body) gains nothing.
+        let apart = t(&[1.0, 0.0, 0.0, 1.0]).view([2, 1, 1, 2]);
+        close(
+            &appearance_diversity(&apart, &apart, &z.narrow(0, 0, 2), 10.0),
+            0.0,
+        );
+        // Pairs that render alike gain nothing; one sample makes no pair.
+        close(
+            &appearance_diversity(
+                &Tensor::zeros([4, 1, 1, 2], (Kind::Double, Device::Cpu)),
+                &full.narrow(0, 0, 4),
+                &z.narrow(0, 0, 4),
+                1.0,
+            ),
+            0.0,
+        );
+        close(
+            &appearance_diversity(
+                &images.narrow(0, 0, 1),
+                &full.narrow(0, 0, 1),
+                &z.narrow(0, 0, 1),
+                1.0,
+            ),
+            0.0,
+        );
+        // The gradient: a capped pair is pushed no further, an uncapped one apart.
+        let x = images.detach().set_requires_grad(true);
+        let loss = appearance_diversity(&x, &full, &z, 0.25);
+        let g = Tensor::run_backward(&[&loss], &[&x], false, false).remove(0);
+        assert!(g.narrow(0, 0, 2).abs().max().double_value(&[]) == 0.0);
+        // d/dx of −(|x3 − x2| / 2) / 1 / 2 at the second pixel (sample 3 above sample 2;
+        // equal at the first: sign 0 there).
+        assert!((g.double_value(&[3, 0, 0, 1]) + 0.25).abs() < 1e-9);
+        assert!((g.double_value(&[2, 0, 0, 1]) - 0.25).abs() < 1e-9);
+        assert!(g.narrow(0, 4, 1).abs().max().double_value(&[]) == 0.0);
     }
 
     #[test]

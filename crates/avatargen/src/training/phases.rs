@@ -3,7 +3,8 @@
 //! 1. [`generator_main`]: the non-saturating adversarial loss of the fakes, through the
 //!    dual and the face discriminator;
 //! 2. [`generator_regularisation`]: eikonal, minimal surface, deformation and body-SDF
-//!    prior on the samples of the same forward pass, weighted by `LossConfig`;
+//!    prior on the samples of the same forward pass, weighted by `LossConfig`, and the
+//!    appearance-diversity term on pairs of seeds at one label when its weight is set;
 //! 3. [`discriminator_main`]: the logistic loss on reals and (detached) fakes;
 //! 4. [`r1_regularisation`]: the lazy R1 penalty on the reals, every `r1_interval` steps.
 //!
@@ -37,6 +38,9 @@ pub struct StepMetrics {
     pub minimal_surface: f64,
     pub deformation: f64,
     pub prior: f64,
+    /// The appearance-diversity term (unweighted; 0 when its weight is 0).
+    #[serde(default)]
+    pub appearance_diversity: f64,
     /// Mean D logits on real and fake images: their gap is the D's real/fake margin.
     pub real_logit: f64,
     pub fake_logit: f64,
@@ -54,18 +58,51 @@ pub struct StepMetrics {
 pub struct StepBatch {
     /// Real images (B, 3, R, R) at the output resolution.
     pub real: Tensor,
-    /// The generator's conditioning cameras (B, 25): the labels', some swapped.
-    pub conditioning_cameras: Tensor,
-    /// Body vectors (B, 86).
-    pub bodies: Tensor,
-    /// The labels' cameras (B, 25), which the fakes are rendered from.
-    pub render_cameras: Tensor,
-    /// The discriminators' conditioning of fakes and reals alike: label camera ⊕ body.
-    pub condition: Tensor,
-    /// Head joints of the labels in pixels (B, 2), for the face crops.
-    pub heads: Tensor,
+    /// The discriminators' conditioning of the reals: label camera ⊕ body (B, 111).
+    pub real_condition: Tensor,
+    /// Head joints of the reals' labels in pixels (B, 2), for the face crops.
+    pub real_heads: Tensor,
+    /// What the fakes are generated with and judged by.
+    pub fake: FakeLabels,
     /// Neural rendering resolution of this step.
     pub neural_resolution: i64,
+}
+
+/// The fakes' labels: the reals' own, sample for sample, or, with the
+/// appearance-diversity term on, each even sample's label for itself and the next
+/// (pairs of seeds at one label, [`diversity_pairs`]). Each is a label of the data, so
+/// the discriminators never see a camera and body that no real image pairs.
+pub struct FakeLabels {
+    /// The generator's conditioning cameras (B, 25): the labels', some swapped.
+    pub conditioning_cameras: Tensor,
+    /// The labels' cameras (B, 25), which the fakes are rendered from.
+    pub render_cameras: Tensor,
+    /// Body vectors (B, 86).
+    pub bodies: Tensor,
+    /// The discriminators' conditioning: label camera ⊕ body.
+    pub condition: Tensor,
+    /// Head joints in pixels (B, 2).
+    pub heads: Tensor,
+}
+
+impl FakeLabels {
+    fn select(&self, index: &Tensor) -> FakeLabels {
+        let pick = |t: &Tensor| t.index_select(0, index);
+        FakeLabels {
+            conditioning_cameras: pick(&self.conditioning_cameras),
+            render_cameras: pick(&self.render_cameras),
+            bodies: pick(&self.bodies),
+            condition: pick(&self.condition),
+            heads: pick(&self.heads),
+        }
+    }
+}
+
+/// Which real label each fake takes when seeds come in pairs: sample 2k and 2k + 1 both
+/// take label 2k (an odd last sample keeps its own).
+pub fn diversity_pairs(batch: i64, device: tch::Device) -> Tensor {
+    let i = Tensor::arange(batch, (Kind::Int64, device));
+    &i - i.remainder(2)
 }
 
 /// The face discriminator's logits for head crops of `image`.
@@ -78,16 +115,17 @@ fn face_logits(face: &Discriminator, image: &Tensor, heads: &Tensor, c: &Tensor)
 }
 /// Phase 1: −log D(G(z)) summed over the discriminators, for the generator's update.
 pub fn generator_main(d: &Discriminators, batch: &StepBatch, out: &GeneratorOutput) -> Tensor {
+    let fake = &batch.fake;
     let logits = d
         .image
-        .forward_dual(&out.image, &out.raw_rgb, &batch.condition);
+        .forward_dual(&out.image, &out.raw_rgb, &fake.condition);
     let mut adversarial = losses::generator_adversarial(&logits);
     if let Some(face) = &d.face {
         adversarial += losses::generator_adversarial(&face_logits(
             face,
             &out.image,
-            &batch.heads,
-            &batch.condition,
+            &fake.heads,
+            &fake.condition,
         ));
     }
     adversarial
@@ -151,27 +189,27 @@ pub fn discriminator_main(
     let real_raw = resize_bilinear_aa(&real_image, batch.neural_resolution);
     let fake_logits = d
         .image
-        .forward_dual(&fake_image, &fake_raw, &batch.condition);
+        .forward_dual(&fake_image, &fake_raw, &batch.fake.condition);
     let real_logits = d
         .image
-        .forward(&dual_input(&real_image, &real_raw), &batch.condition);
+        .forward(&dual_input(&real_image, &real_raw), &batch.real_condition);
     let mut loss = losses::discriminator_adversarial(&real_logits, &fake_logits);
     let mut real_logit_sum = real_logits.sum(Kind::Float);
     let mut real_inputs = vec![real_image.shallow_clone()];
     if let Some(face) = &d.face {
-        let fake_face = face_logits(face, &fake_image, &batch.heads, &batch.condition);
+        let fake_face = face_logits(face, &fake_image, &batch.fake.heads, &batch.fake.condition);
         // The real crop is the face discriminator's own input, so R1 differentiates with
         // respect to it (grid sampling has no second derivative to go through).
         let crop = face_crop_size(batch.real.size()[3]);
         let real_crop = crop_resize(
             &batch.real.detach(),
-            &batch.heads,
+            &batch.real_heads,
             crop,
             face.config().resolution,
         )
         .detach()
         .set_requires_grad(with_r1);
-        let real_face = face.forward(&real_crop, &batch.condition);
+        let real_face = face.forward(&real_crop, &batch.real_condition);
         loss += losses::discriminator_adversarial(&real_face, &fake_face);
         real_logit_sum += real_face.sum(Kind::Float);
         real_inputs.push(real_crop);
@@ -227,14 +265,25 @@ impl Trainer {
             &head_joints(&self.context.model, &bodies),
             resolution,
         );
-        StepBatch {
-            condition: Tensor::cat(&[&cameras, &bodies], 1),
-            heads,
-            neural_resolution: self.neural_resolution(),
-            real,
-            render_cameras: cameras.shallow_clone(),
+        let condition = Tensor::cat(&[&cameras, &bodies], 1);
+        let own = FakeLabels {
             conditioning_cameras,
+            render_cameras: cameras,
             bodies,
+            condition: condition.shallow_clone(),
+            heads: heads.shallow_clone(),
+        };
+        let fake = if cfg.loss.appearance_diversity > 0.0 {
+            own.select(&diversity_pairs(batch, self.device))
+        } else {
+            own
+        };
+        StepBatch {
+            real,
+            real_condition: condition,
+            real_heads: heads,
+            fake,
+            neural_resolution: self.neural_resolution(),
         }
     }
 
@@ -255,9 +304,9 @@ impl Trainer {
                 [batch_size, self.config.generator.z_dim as i64],
                 (Kind::Float, self.device),
             ),
-            conditioning_camera: batch.conditioning_cameras.shallow_clone(),
-            render_camera: batch.render_cameras.shallow_clone(),
-            body: batch.bodies.shallow_clone(),
+            conditioning_camera: batch.fake.conditioning_cameras.shallow_clone(),
+            render_camera: batch.fake.render_cameras.shallow_clone(),
+            body: batch.fake.bodies.shallow_clone(),
         };
         let options = GenerateOptions::training(&self.config, batch.neural_resolution);
         let out = self.generator.forward(&self.context, &input, &options)?;
@@ -268,8 +317,19 @@ impl Trainer {
         let adversarial = generator_main(&self.discriminators, &batch, &out);
         let samples = out.samples.as_ref().context("training keeps sample data")?;
         let reg = generator_regularisation(&l, samples);
-        let generator_loss = &adversarial + reg.weighted(&l);
+        let diversity = if l.appearance_diversity > 0.0 {
+            losses::appearance_diversity(
+                &out.raw_rgb,
+                &out.mask,
+                &input.z,
+                l.appearance_diversity_cap,
+            )
+        } else {
+            Tensor::zeros([], (Kind::Float, self.device))
+        };
+        let generator_loss = &adversarial + reg.weighted(&l) + &diversity * l.appearance_diversity;
         let finite = guard_finite(&[
+            ("appearance_diversity", &diversity),
             ("adversarial_g", &adversarial),
             ("eikonal", &reg.eikonal),
             ("minimal_surface", &reg.minimal_surface),
@@ -321,6 +381,7 @@ impl Trainer {
             minimal_surface: value(&reg.minimal_surface),
             deformation: value(&reg.deformation),
             prior: value(&reg.prior),
+            appearance_diversity: value(&diversity),
             real_logit: main.real_logits.mean(Kind::Float).double_value(&[]),
             fake_logit: main.fake_logits.mean(Kind::Float).double_value(&[]),
             alpha: self.generator.field.alpha().double_value(&[0]),
@@ -350,19 +411,52 @@ mod tests {
     fn the_swap_changes_only_the_generators_conditioning() {
         let mut config = Config::tiny();
         config.train.swap_probability = 1.0;
+        config.loss.appearance_diversity = 0.0;
         let trainer = Trainer::new(&config, 0, Device::Cpu).unwrap();
         let (images, cameras, bodies) = labels(5);
         let batch = trainer.step_batch(&images, &cameras, &bodies);
+        let fake = &batch.fake;
         // Every sample's mapping sees its neighbour's camera, never its own ...
-        assert!(batch.conditioning_cameras.equal(&cameras.roll([1], [0])));
-        // ... while it is rendered from, and judged with, its own label.
-        assert!(batch.render_cameras.equal(&cameras));
-        assert!(batch.condition.narrow(1, 0, 25).equal(&cameras));
-        assert!(batch.condition.narrow(1, 25, 86).equal(&bodies));
+        assert!(fake.conditioning_cameras.equal(&cameras.roll([1], [0])));
+        // ... while it is rendered from, and judged with, its own label, as the real is.
+        assert!(fake.render_cameras.equal(&cameras));
+        assert!(fake.condition.narrow(1, 0, 25).equal(&cameras));
+        assert!(fake.condition.narrow(1, 25, 86).equal(&bodies));
+        assert!(batch.real_condition.equal(&fake.condition));
 
         let mut trainer = trainer;
         trainer.config.train.swap_probability = 0.0;
         let batch = trainer.step_batch(&images, &cameras, &bodies);
-        assert!(batch.conditioning_cameras.equal(&cameras));
+        assert!(batch.fake.conditioning_cameras.equal(&cameras));
+    }
+
+    #[test]
+    fn with_appearance_diversity_the_fakes_come_in_pairs_at_one_real_label() {
+        let mut config = Config::tiny();
+        config.train.swap_probability = 1.0;
+        config.loss.appearance_diversity = 1.0;
+        let trainer = Trainer::new(&config, 0, Device::Cpu).unwrap();
+        let (images, cameras, bodies) = labels(5);
+        let bodies = bodies + Tensor::arange(5, (Kind::Float, Device::Cpu)).unsqueeze(1);
+        let batch = trainer.step_batch(&images, &cameras, &bodies);
+        let fake = &batch.fake;
+        // Labels 0, 0, 2, 2, 4: pairs (0, 1) and (2, 3) share everything the generator
+        // and the discriminators see; the odd last sample keeps its own.
+        let index = Tensor::from_slice(&[0i64, 0, 2, 2, 4]);
+        let swapped = cameras.roll([1], [0]);
+        assert!(fake.render_cameras.equal(&cameras.index_select(0, &index)));
+        assert!(fake.bodies.equal(&bodies.index_select(0, &index)));
+        assert!(fake
+            .conditioning_cameras
+            .equal(&swapped.index_select(0, &index)));
+        assert!(fake
+            .condition
+            .equal(&Tensor::cat(&[&cameras, &bodies], 1).index_select(0, &index)));
+        assert!(fake.heads.equal(&batch.real_heads.index_select(0, &index)));
+        // The reals keep their own labels.
+        assert!(batch
+            .real_condition
+            .equal(&Tensor::cat(&[&cameras, &bodies], 1)));
+        assert!(batch.real.size() == [5, 3, 64, 64]);
     }
 }
