@@ -264,8 +264,14 @@ impl Synthesizer {
             self.sample_poses(indices, &mut people);
         }
         if self.camera == CameraChoice::Front {
-            let poses: Vec<BodyPose> = people.iter().map(|p| p.pose.clone()).collect();
-            for (person, body) in people.iter_mut().zip(pose_batch(&self.model, &poses)) {
+            // One body per forward pass: a batched pass may round differently at another
+            // batch position or size, and the people of a fixed label must share its
+            // camera to the last bit.
+            for person in people.iter_mut() {
+                let body = pose_batch(&self.model, std::slice::from_ref(&person.pose))
+                    .into_iter()
+                    .next()
+                    .expect("one body per pose");
                 person.view = front_view();
                 person.camera = Some(frame_camera(&body.vertices, &person.view)?);
             }
