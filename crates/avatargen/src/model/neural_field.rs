@@ -86,20 +86,7 @@ impl NeuralField {
         };
         (sigma, sdf, self.colour.forward(&triplane))
     }
-}
 
-/// Up to `count` vertices of the canonical body, evenly spaced through its vertex list,
-/// as (N, 3) on the body model's device: points on the canonical avatar's surface (where
-/// Δd is small) at which every seed's colours can be compared.
-pub fn canonical_surface_points(context: &BodyContext, count: usize) -> Tensor {
-    let vertices = &context.canonical.vertices;
-    let total = vertices.size()[0];
-    let step = (total / count.max(1) as i64).max(1);
-    let index = Tensor::arange_start_step(0, total, step, (Kind::Int64, vertices.device()));
-    vertices.index_select(0, &index.narrow(0, 0, index.size()[0].min(count as i64)))
-}
-
-impl NeuralField {
     /// The raw RGB (B, N, 3) in [0, 1] that the colour branch gives each body's tri-plane
     /// (B, 3, C, R, R) at the same canonical points (N, 3): the seeds' appearances before
     /// any rendering.
@@ -118,6 +105,17 @@ impl NeuralField {
         let features = sample_triplane(planes, &points);
         self.colour.forward(&features).narrow(-1, 0, 3)
     }
+}
+
+/// Up to `count` vertices of the canonical body, evenly spaced through its vertex list,
+/// as (N, 3) on the body model's device: points on the canonical avatar's surface (where
+/// Δd is small) at which every seed's colours can be compared.
+pub fn canonical_surface_points(context: &BodyContext, count: usize) -> Tensor {
+    let vertices = &context.canonical.vertices;
+    let total = vertices.size()[0];
+    let step = (total / count.max(1) as i64).max(1);
+    let index = Tensor::arange_start_step(0, total, step, (Kind::Int64, vertices.device()));
+    vertices.index_select(0, &index.narrow(0, 0, index.size()[0].min(count as i64)))
 }
 
 /// Everything the field is evaluated with for one batch of bodies: the networks, the
