@@ -53,9 +53,82 @@ pub fn axis_angle_to_matrix_f64(a: [f64; 3]) -> [[f64; 3]; 3] {
     ]
 }
 
+/// A unit quaternion (w, x, y, z) in f64: how motions compose and interpolate joint
+/// rotations (axis-angles do neither directly).
+pub type Quaternion = [f64; 4];
+
+/// The unit quaternion of an axis-angle; the angle's sign convention is Rodrigues'.
+pub fn axis_angle_to_quaternion(a: [f64; 3]) -> Quaternion {
+    let t = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    if t < 1e-12 {
+        // sin(t/2)/t → 1/2 keeps the first-order term exact.
+        return [1.0, 0.5 * a[0], 0.5 * a[1], 0.5 * a[2]];
+    }
+    let (s, c) = (0.5 * t).sin_cos();
+    [c, s * a[0] / t, s * a[1] / t, s * a[2] / t]
+}
+
+/// The axis-angle of a unit quaternion, with the angle in [0, π] (q and −q are the
+/// same rotation; the shorter way round is chosen).
+pub fn quaternion_to_axis_angle(q: Quaternion) -> [f64; 3] {
+    let q = if q[0] < 0.0 {
+        [-q[0], -q[1], -q[2], -q[3]]
+    } else {
+        q
+    };
+    let s = (q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    if s < 1e-12 {
+        return [2.0 * q[1], 2.0 * q[2], 2.0 * q[3]];
+    }
+    let angle = 2.0 * s.atan2(q[0]);
+    [angle * q[1] / s, angle * q[2] / s, angle * q[3] / s]
+}
+
+/// The Hamilton product a ⊗ b: the rotation b first, then a.
+pub fn quaternion_multiply(a: Quaternion, b: Quaternion) -> Quaternion {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// The axis-angle of rotation `b` followed by rotation `a` (R_a R_b).
+pub fn compose_axis_angles(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    quaternion_to_axis_angle(quaternion_multiply(
+        axis_angle_to_quaternion(a),
+        axis_angle_to_quaternion(b),
+    ))
+}
+
+/// Spherical linear interpolation from `a` (t = 0) to `b` (t = 1) along the shorter arc,
+/// at constant angular speed.
+pub fn slerp(a: Quaternion, b: Quaternion, t: f64) -> Quaternion {
+    let mut dot: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+    let b = if dot < 0.0 {
+        dot = -dot;
+        [-b[0], -b[1], -b[2], -b[3]]
+    } else {
+        b
+    };
+    let (wa, wb) = if dot > 1.0 - 1e-9 {
+        // Nearly the same rotation: the sine ratio is 0/0; linear is exact to first order.
+        (1.0 - t, t)
+    } else {
+        let omega = dot.min(1.0).acos();
+        let s = omega.sin();
+        (((1.0 - t) * omega).sin() / s, (t * omega).sin() / s)
+    };
+    let q: Vec<f64> = (0..4).map(|i| wa * a[i] + wb * b[i]).collect();
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
     use tch::{Device, Kind};
 
     #[test]
@@ -95,5 +168,71 @@ mod tests {
         let gx = g[0].double_value(&[0]);
         assert!((gx - 1.0).abs() < 1e-9, "{gx}");
         assert!(g[0].isfinite().all().int64_value(&[]) == 1);
+    }
+
+    fn quaternion_to_matrix(q: Quaternion) -> [[f64; 3]; 3] {
+        axis_angle_to_matrix_f64(quaternion_to_axis_angle(q))
+    }
+
+    fn matmul3(a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+        let mut c = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                c[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+            }
+        }
+        c
+    }
+
+    fn assert_close3(a: [[f64; 3]; 3], b: [[f64; 3]; 3], tol: f64) {
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((a[i][j] - b[i][j]).abs() < tol, "{a:?} vs {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn quaternions_round_trip_and_compose_as_matrices() {
+        let cases = [
+            [0.3, -0.2, 0.9],
+            [0.0, 0.0, 0.0],
+            [1e-7, 0.0, -2e-7],
+            [3.0, 0.1, 0.0],
+        ];
+        for a in cases {
+            let back = quaternion_to_axis_angle(axis_angle_to_quaternion(a));
+            for k in 0..3 {
+                assert!((back[k] - a[k]).abs() < 1e-12, "{a:?} -> {back:?}");
+            }
+            for b in cases {
+                // R(compose(a, b)) = R(a) R(b), against Rodrigues' matrices.
+                let composed = axis_angle_to_matrix_f64(compose_axis_angles(a, b));
+                let product = matmul3(axis_angle_to_matrix_f64(a), axis_angle_to_matrix_f64(b));
+                assert_close3(composed, product, 1e-12);
+            }
+        }
+        // An angle past π comes back the shorter way: 1.5π about z is −0.5π about z.
+        let back = quaternion_to_axis_angle(axis_angle_to_quaternion([0.0, 0.0, 1.5 * PI]));
+        assert!((back[2] + 0.5 * PI).abs() < 1e-12, "{back:?}");
+    }
+
+    #[test]
+    fn slerp_moves_at_constant_speed_along_the_shorter_arc() {
+        // About one axis, slerp is the linear blend of the angles.
+        let a = axis_angle_to_quaternion([0.0, 0.2, 0.0]);
+        let b = axis_angle_to_quaternion([0.0, 1.4, 0.0]);
+        for t in [0.0, 0.25, 0.5, 1.0] {
+            let got = quaternion_to_axis_angle(slerp(a, b, t));
+            assert!((got[1] - (0.2 + t * 1.2)).abs() < 1e-12, "t {t}: {got:?}");
+        }
+        // From 170° to −170° about x, the midpoint is 180°, not 0°.
+        let a = axis_angle_to_quaternion([170f64.to_radians(), 0.0, 0.0]);
+        let b = axis_angle_to_quaternion([-170f64.to_radians(), 0.0, 0.0]);
+        let mid = quaternion_to_matrix(slerp(a, b, 0.5));
+        assert_close3(mid, axis_angle_to_matrix_f64([PI, 0.0, 0.0]), 1e-9);
+        // Identical ends stay put (the 0/0 branch).
+        let same = slerp(a, a, 0.3);
+        assert_close3(quaternion_to_matrix(same), quaternion_to_matrix(a), 1e-12);
     }
 }

@@ -34,6 +34,9 @@ enum Command {
     Train(TrainArgs),
     /// Avatars of several seeds from many views: a PNG grid and turntable GIFs.
     Generate(GenerateArgs),
+    /// One avatar driven by a motion (built-in, AMASS .npz or JSON): animation.gif,
+    /// frames.png and, where ffmpeg is on PATH, animation.mp4.
+    Animate(AnimateArgs),
     /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
     Mesh(MeshArgs),
     /// The paper's metrics of a checkpoint on a dataset (or of two image folders);
@@ -341,6 +344,45 @@ struct GenerateArgs {
 }
 
 #[derive(clap::Args)]
+struct AnimateArgs {
+    #[command(flatten)]
+    model: ModelSource,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// `walk`, `turn` or `wave` (built in), an AMASS .npz (SMPL, SMPL-H or SMPL-X
+    /// poses), or a JSON sequence {"fps": N, "frames": [pose, ...]}.
+    #[arg(long)]
+    motion: String,
+    /// `fixed`: one camera holding the whole motion; `orbit`: one turn around the body,
+    /// following it.
+    #[arg(long, value_enum, default_value_t = CameraPathArg::Fixed)]
+    camera: CameraPathArg,
+    /// Where the camera stands (fixed) or starts (orbit), in degrees about the vertical
+    /// (0: in front of the body).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    yaw: f32,
+    /// Frames per second of the output; a motion file is resampled to it.
+    #[arg(long, default_value_t = 25.0)]
+    fps: f64,
+    #[arg(long, default_value_t = 0.7)]
+    truncation: f64,
+    /// Frames per forward pass.
+    #[arg(long, default_value_t = apps::animate::DEFAULT_BATCH)]
+    batch: usize,
+    /// Write no MP4 even where ffmpeg is on PATH.
+    #[arg(long)]
+    no_mp4: bool,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum CameraPathArg {
+    Fixed,
+    Orbit,
+}
+
+#[derive(clap::Args)]
 struct MeshArgs {
     #[command(flatten)]
     model: ModelSource,
@@ -428,6 +470,47 @@ fn main() -> Result<()> {
                     ""
                 }
             );
+            Ok(())
+        }
+        Command::Animate(args) => {
+            anyhow::ensure!(
+                args.truncation.is_finite(),
+                "--truncation must be a finite number"
+            );
+            anyhow::ensure!(
+                args.yaw.is_finite(),
+                "--yaw must be a finite number of degrees"
+            );
+            let model = args.model.load()?;
+            let motion =
+                apps::animate::resolve_motion(&args.motion, &model.context.model, args.fps)?;
+            let yaw = args.yaw.to_radians();
+            let request = apps::animate::AnimateRequest {
+                seed: args.seed,
+                motion,
+                camera: match args.camera {
+                    CameraPathArg::Fixed => apps::animate::CameraPath::Fixed { yaw },
+                    CameraPathArg::Orbit => apps::animate::CameraPath::Orbit { yaw },
+                },
+                truncation: args.truncation,
+                batch: args.batch,
+                out: args.out,
+                mp4: !args.no_mp4,
+            };
+            let report = apps::animate::run(&model, &request)?;
+            eprintln!(
+                "wrote {} and {} ({} frames at {} fps; rendered {:.2} frames/s)",
+                report.gif.display(),
+                report.contact_sheet.display(),
+                report.frames,
+                request.motion.fps,
+                report.frames_per_second
+            );
+            match (&report.mp4, &report.mp4_note) {
+                (Some(mp4), _) => eprintln!("wrote {}", mp4.display()),
+                (None, Some(note)) => eprintln!("{note}"),
+                (None, None) => {}
+            }
             Ok(())
         }
         Command::Mesh(args) => {

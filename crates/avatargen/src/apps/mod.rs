@@ -1,8 +1,10 @@
 //! What the commands do, built on the library: `generate` (grids and turntables),
+//! `animate` (one identity driven by a motion),
 //! `mesh` (marching cubes of d), `body` (the body model posed, as mesh and views), the
 //! demo with its report, and the benchmarks. The CLI parses flags and calls these.
 
 pub mod ablate;
+pub mod animate;
 pub mod bench;
 pub mod body;
 pub mod cameras;

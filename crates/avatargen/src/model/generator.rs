@@ -120,23 +120,57 @@ impl Generator {
         input: &GeneratorInput,
         options: &GenerateOptions,
     ) -> Result<GeneratorOutput> {
+        let (ws, planes) = self.synthesize(&input.z, &input.conditioning_camera, options);
+        self.render_planes(
+            context,
+            ws,
+            planes,
+            &input.body,
+            &input.render_camera,
+            options,
+        )
+    }
+
+    /// The identity part of the pass: ws from z and the conditioning camera, and their
+    /// canonical tri-plane.
+    pub fn synthesize(
+        &self,
+        z: &Tensor,
+        conditioning_camera: &Tensor,
+        options: &GenerateOptions,
+    ) -> (Tensor, Tensor) {
         let ws = self.map(
-            &input.z,
-            &input.conditioning_camera,
+            z,
+            conditioning_camera,
             options.truncation_psi,
             options.update_w_avg,
         );
         let planes = self.triplane(&ws, options.noise);
-        let bodies = stage(Stage::Posing, || PosedBodies::new(context, &input.body))?;
+        (ws, planes)
+    }
+
+    /// The rest of the pass for given ws and tri-planes (B each): the bodies (B, 86)
+    /// posed, rendered from the render cameras (B, 25) and super-resolved. One identity
+    /// renders in many poses and views without repeating its synthesis.
+    pub fn render_planes(
+        &self,
+        context: &BodyContext,
+        ws: Tensor,
+        planes: Tensor,
+        body: &Tensor,
+        render_camera: &Tensor,
+        options: &GenerateOptions,
+    ) -> Result<GeneratorOutput> {
+        let bodies = stage(Stage::Posing, || PosedBodies::new(context, body))?;
         let batch = FieldBatch {
             field: &self.field,
             context,
             bodies: &bodies,
             planes: &planes,
             w: &ws.select(1, 0),
-            body_vectors: &input.body,
+            body_vectors: body,
         };
-        let rendered = render(&batch, &input.render_camera, &options.render)?;
+        let rendered = render(&batch, render_camera, &options.render)?;
         let raw_rgb = rendered.raw_rgb();
         let image = stage(Stage::SuperResolution, || {
             self.superres

@@ -1,6 +1,6 @@
 //! `avatargen demo`: what `make demo` shows. It synthesises a small dataset, trains the
 //! `tiny` config for a bounded time, then renders avatars from many views, in new poses
-//! and shapes, extracts a mesh, and writes `index.html` ([`report`]) with the curves
+//! and shapes, animates one with the built-in walk, extracts a mesh, and writes `index.html` ([`report`]) with the curves
 //! and the before / after measures. [`run_body_demo`] shows the bundled default body on
 //! its own.
 
@@ -18,6 +18,7 @@ use crate::model::{GenerateOptions, LoadedGenerator};
 use crate::training::{self, TrainOptions, Trainer};
 use anyhow::{Context, Result};
 use avatargen_body::assets::asset_pose;
+use avatargen_body::motion::interpolate;
 use avatargen_body::{BodyModel, BodyPose};
 use indicatif::{ProgressBar, ProgressStyle};
 use report::{body_html, demo_html, DemoReport};
@@ -164,6 +165,19 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
     )?;
     reposing_gif(&model, &out.join("reposing.gif"))?;
     shapes_grid(&model, &a_pose, &out.join("avatar_shapes.png"))?;
+    disentanglement_grids(&model, &a_pose, out)?;
+    let animation = super::animate::run(
+        &model,
+        &super::animate::AnimateRequest {
+            seed: 0,
+            motion: avatargen_body::BuiltinMotion::Walk.motion(12.0)?,
+            camera: super::animate::CameraPath::Orbit { yaw: 0.0 },
+            truncation: 0.7,
+            batch: super::animate::DEFAULT_BATCH,
+            out: out.join("animation"),
+            mp4: false,
+        },
+    )?;
     steps.inc(1);
     steps.set_message("extracting a mesh");
     let mesh = super::mesh::extract(&model, 0, &super::mesh::MeshSpace::Posed(a_pose), 128, 0.7)?;
@@ -183,6 +197,7 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
         before: &before,
         after: &after,
         metrics: &run_dir.join(training::METRICS_FILE),
+        animation_fps: animation.frames_per_second,
     })?;
     let index = out.join("index.html");
     write_atomic(&index, html.as_bytes())?;
@@ -217,20 +232,10 @@ fn reposing_gif(model: &LoadedGenerator, path: &Path) -> Result<()> {
         .iter()
         .map(|n| asset_pose(n))
         .collect::<avatargen_body::Result<_>>()?;
-    let mut poses = Vec::new();
-    for pair in keys.windows(2) {
-        for step in 0..6 {
-            let t = step as f32 / 6.0;
-            let mut p = pair[0].clone();
-            for (a, b) in p.body_pose.iter_mut().zip(&pair[1].body_pose) {
-                *a += t * (b - *a);
-            }
-            for k in 0..3 {
-                p.global_orient[k] += t * (pair[1].global_orient[k] - p.global_orient[k]);
-            }
-            poses.push(p);
-        }
-    }
+    let poses: Vec<BodyPose> = keys
+        .windows(2)
+        .flat_map(|pair| (0..6).map(|step| interpolate(&pair[0], &pair[1], step as f64 / 6.0)))
+        .collect();
     let camera = turntable_cameras(&model.context.model, &keys[0], 1)?.remove(0);
     let options = GenerateOptions::inference(model.config(), 0.7);
     let mut frames = Vec::new();
@@ -239,6 +244,34 @@ fn reposing_gif(model: &LoadedGenerator, path: &Path) -> Result<()> {
         frames.extend(images_from_tensor(&out.image)?);
     }
     write_gif(path, &frames, 120)
+}
+
+/// The paper's disentanglement pictures: twelve seeds under one pose and shape
+/// (`disentangle_seeds.png`), and seed 0 under each demo pose (`disentangle_poses.png`).
+fn disentanglement_grids(model: &LoadedGenerator, pose: &BodyPose, out: &Path) -> Result<()> {
+    let camera = turntable_cameras(&model.context.model, pose, 1)?.remove(0);
+    let options = GenerateOptions::inference(model.config(), 0.7);
+    let mut seeds = Vec::new();
+    for seed in 0..12 {
+        let rendered =
+            model.render_seed(seed, pose, &camera, std::slice::from_ref(&camera), &options)?;
+        seeds.extend(images_from_tensor(&rendered.image)?);
+    }
+    write_png(
+        &out.join("disentangle_seeds.png"),
+        &grid(&seeds, 6, 2, [255, 255, 255])?,
+    )?;
+    let mut poses = Vec::new();
+    for name in DEMO_POSES {
+        let p = asset_pose(name)?;
+        let view = turntable_cameras(&model.context.model, &p, 1)?.remove(0);
+        let rendered = model.render_seed(0, &p, &camera, std::slice::from_ref(&view), &options)?;
+        poses.extend(images_from_tensor(&rendered.image)?);
+    }
+    write_png(
+        &out.join("disentangle_poses.png"),
+        &grid(&poses, poses.len(), 2, [255, 255, 255])?,
+    )
 }
 
 /// Seed 0 with its shape changed.

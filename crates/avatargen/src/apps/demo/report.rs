@@ -15,6 +15,8 @@ pub struct DemoReport<'a> {
     pub after: &'a Evaluation,
     /// The training run's `metrics.jsonl`.
     pub metrics: &'a Path,
+    /// Frames a second `animate` rendered the walk at.
+    pub animation_fps: f64,
 }
 
 /// `index.html` of the demo folder (its pictures at the paths the demo writes).
@@ -33,13 +35,16 @@ pub fn demo_html(report: &DemoReport) -> Result<String> {
 <h2>Before and after training</h2><table><tr><th></th><th>before</th><th>after</th></tr>{iou}{holes}{colour}{diversity}</table>\
 <p>Mask IoU: rendered opacity &gt; 0.5 against the posed body's silhouette, over 8 labels. Holes: share of the silhouette's pixels rendered with opacity below 0.5. Colour distance: total variation between 4x4x4 RGB histograms of generated and training images (0 = same colours). Diversity: mean pairwise RMS distance (at 32², colours in [0, 1]) between {seeds} seeds rendered at the first training label; a generator that ignores its latent scores near 0.</p>\
 <h2>Avatars</h2><p>Rows seeds, columns views (A-pose).</p><img src=\"avatars/grid.png\"><p><img src=\"avatars/turntable_seed0000.gif\" width=\"192\"> <img src=\"avatars/turntable_seed0001.gif\" width=\"192\"></p>\
-<h2>Re-posing</h2><img src=\"reposing.gif\" width=\"192\"><h2>Re-shaping</h2><p>Columns: β0 −2, 0, +2 then β2 −2, +2.</p><img src=\"avatar_shapes.png\">\
+<h2>Re-posing</h2><img src=\"reposing.gif\" width=\"192\">\
+<h2>Animation</h2><p>Seed 0 driven by the built-in walk (<code>avatargen animate --motion walk --camera orbit</code>), rendered at {animation_fps:.1} frames a second from one synthesis of its tri-plane.</p><img src=\"animation/animation.gif\" width=\"192\"><img src=\"animation/frames.png\">\
+<h2>Disentanglement</h2><p>Twelve seeds under one pose and shape (appearance follows z):</p><img src=\"disentangle_seeds.png\"><p>One seed under the demo poses (the body follows p, the person stays):</p><img src=\"disentangle_poses.png\"><h2>Re-shaping</h2><p>Columns: β0 −2, 0, +2 then β2 −2, +2.</p><img src=\"avatar_shapes.png\">\
 <h2>Mesh</h2><p><a href=\"avatar.glb\">avatar.glb</a> (marching cubes of d, coloured by the colour branch).</p>\
 <h2>Training data</h2><img src=\"run/snapshot_latest.png\"><p>Latest snapshot (EMA generator, fixed seeds and labels).</p>\
 <h2>The default body</h2><img src=\"body/poses.png\"></body></html>\n",
         images = report.images,
         res = report.resolution,
         minutes = report.minutes,
+        animation_fps = report.animation_fps,
         iou = row("mask IoU", before.mask_iou, after.mask_iou),
         holes = row("holes in the body", before.hole_fraction, after.hole_fraction),
         colour = row("colour distance", before.colour_distance, after.colour_distance),
