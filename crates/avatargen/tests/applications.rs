@@ -3,6 +3,7 @@
 
 use avatargen::apps::animate::{self, AnimateRequest, CameraPath};
 use avatargen::apps::cameras::{portrait_camera, posed_bounds};
+use avatargen::apps::invert;
 use avatargen::config::Config;
 use avatargen::model::LoadedGenerator;
 use avatargen_body::tensors::tensor_to_points;
@@ -29,17 +30,8 @@ fn batched_frames_from_one_synthesis_match_rendering_each_pose_alone() {
         animate::motion_cameras(body, &motion.frames, CameraPath::Orbit { yaw: 0.3 }).unwrap();
     let conditioning =
         portrait_camera(posed_bounds(body, &motion.frames[..1]).unwrap()[0], 0.0).unwrap();
-    let batched = animate::render_motion(
-        &model,
-        7,
-        &conditioning,
-        &motion.frames,
-        &cameras,
-        0.7,
-        4,
-        None,
-    )
-    .unwrap();
+    let ws = animate::seed_ws(&model, 7, &conditioning, 0.7);
+    let batched = animate::render_ws(&model, &ws, &motion.frames, &cameras, 4, None).unwrap();
     let options = avatargen::model::GenerateOptions::inference(model.config(), 0.7);
     for (k, (pose, camera)) in motion.frames.iter().zip(&cameras).enumerate() {
         let alone = model
@@ -128,10 +120,12 @@ fn animate_writes_a_gif_frame_per_pose_and_an_mp4_or_says_why_not() {
     let report = animate::run(
         &model,
         &AnimateRequest {
-            seed: 3,
+            identity: animate::Identity::Seed {
+                seed: 3,
+                truncation: 1.0,
+            },
             motion: motion.clone(),
             camera: CameraPath::Fixed { yaw: 0.0 },
-            truncation: 1.0,
             batch: 3,
             out: dir.path().to_path_buf(),
             mp4: true,
@@ -167,4 +161,86 @@ fn animate_writes_a_gif_frame_per_pose_and_an_mp4_or_says_why_not() {
         other => panic!("{other:?}"),
     }
     assert!(!dir.path().join("animation.mp4.tmp").exists());
+}
+
+/// A label as `data synth` writes them: the A-pose from the front.
+fn front_label(model: &LoadedGenerator) -> avatargen::data::Label {
+    let pose = avatargen_body::assets::asset_pose("a_pose").unwrap();
+    let bounds = posed_bounds(&model.context.model, std::slice::from_ref(&pose)).unwrap()[0];
+    avatargen::data::Label::new(&portrait_camera(bounds, 0.3).unwrap(), pose)
+}
+
+/// `ws` rendered at `label` (the final image).
+fn render_at(
+    model: &LoadedGenerator,
+    ws: &tch::Tensor,
+    label: &avatargen::data::Label,
+) -> tch::Tensor {
+    tch::no_grad(|| {
+        let planes = model
+            .generator
+            .triplane(ws, avatargen::stylegan::NoiseMode::Const);
+        model
+            .generator
+            .render_planes(
+                &model.context,
+                ws.shallow_clone(),
+                planes,
+                &tch::Tensor::from_slice(&label.body_vector()).view([1, -1]),
+                &tch::Tensor::from_slice(&label.camera).view([1, -1]),
+                &avatargen::model::GenerateOptions::inference(model.config(), 1.0),
+            )
+            .unwrap()
+            .image
+    })
+}
+
+#[test]
+fn inversion_recovers_an_image_the_generator_made_from_a_known_latent() {
+    let Ok(weights) = avatargen::perceptual::default_vgg16_weights() else {
+        panic!("the LPIPS weights are missing: run `make weights`");
+    };
+    let lpips = avatargen::perceptual::Lpips::load(&weights, Device::Cpu).unwrap();
+    let model = LoadedGenerator::random_init(&small_config(), 4, Device::Cpu).unwrap();
+    let label = front_label(&model);
+    let target_ws = animate::seed_ws(&model, 11, &label.camera(), 1.0);
+    let target = render_at(&model, &target_ws, &label);
+    let settings = invert::InversionSettings {
+        steps: 150,
+        ..Default::default()
+    };
+    let fit = invert::invert(&model, &lpips, &target, &label, &settings, None).unwrap();
+    let start_psnr = invert::psnr(&render_at(&model, &fit.start, &label), &target);
+    // The latent is close where it matters: the person is the same from a view and in a
+    // pose the fit never saw (a random generator's image ignores most directions of w,
+    // so the distance in w itself says little).
+    let mut other = avatargen_body::assets::asset_pose("walk").unwrap();
+    other.global_orient = [0.0, 2.0, 0.0];
+    let bounds = posed_bounds(&model.context.model, std::slice::from_ref(&other)).unwrap()[0];
+    let unseen = avatargen::data::Label::new(&portrait_camera(bounds, 2.4).unwrap(), other);
+    let unseen_target = render_at(&model, &target_ws, &unseen);
+    let unseen_start = invert::psnr(&render_at(&model, &fit.start, &unseen), &unseen_target);
+    let unseen_fit = invert::psnr(&render_at(&model, &fit.ws, &unseen), &unseen_target);
+    eprintln!(
+        "PSNR {start_psnr:.2} -> {:.2} dB, LPIPS {:.4}; unseen view and pose {unseen_start:.2} -> {unseen_fit:.2} dB",
+        fit.psnr, fit.lpips
+    );
+    // Here: 6.9 -> 26.2 dB at the label, 6.7 -> 25.6 dB unseen, LPIPS 0.012.
+    assert!(
+        fit.psnr > 22.0 && fit.psnr > start_psnr + 12.0,
+        "PSNR {start_psnr} -> {}",
+        fit.psnr
+    );
+    assert!(fit.lpips < 0.05, "LPIPS {}", fit.lpips);
+    assert!(
+        unseen_fit > 20.0 && unseen_fit > unseen_start + 10.0,
+        "unseen {unseen_start} -> {unseen_fit}"
+    );
+    // The loss fell and the generator's weights were left as they were (and trainable).
+    assert!(fit.losses.last().unwrap().1 < 0.2 * fit.losses[0].1);
+    assert!(model
+        .vs
+        .trainable_variables()
+        .iter()
+        .all(|t| t.requires_grad()));
 }

@@ -37,6 +37,9 @@ enum Command {
     /// One avatar driven by a motion (built-in, AMASS .npz or JSON): animation.gif,
     /// frames.png and, where ffmpeg is on PATH, animation.mp4.
     Animate(AnimateArgs),
+    /// Reconstruct the person of one photo: fit the latent to it (MSE + LPIPS), then
+    /// render them from new views, in new poses and shapes, and animated.
+    Invert(InvertArgs),
     /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
     Mesh(MeshArgs),
     /// The paper's metrics of a checkpoint on a dataset (or of two image folders);
@@ -376,6 +379,41 @@ struct AnimateArgs {
     out: PathBuf,
 }
 
+#[derive(clap::Args)]
+struct InvertArgs {
+    #[command(flatten)]
+    model: ModelSource,
+    /// The photo (PNG or JPEG, square, the person framed as the label's camera says).
+    #[arg(long, required_unless_present = "data")]
+    image: Option<PathBuf>,
+    /// Its label: {"label": [111 floats]} or {"camera": [25 floats], "body": {pose}}.
+    #[arg(long, conflicts_with = "data", requires = "image")]
+    label: Option<PathBuf>,
+    /// A dataset whose entry --entry gives the label (and the photo, without --image).
+    #[arg(long, requires = "entry")]
+    data: Option<PathBuf>,
+    /// The entry's name in dataset.json (e.g. images/000012.png).
+    #[arg(long, requires = "data")]
+    entry: Option<String>,
+    /// Adam steps on one w shared by every layer.
+    #[arg(long, default_value_t = 300)]
+    steps: usize,
+    /// Further steps with one w per layer (W+).
+    #[arg(long, default_value_t = 0)]
+    w_plus_steps: usize,
+    #[arg(long, default_value_t = 0.05)]
+    lr: f64,
+    #[arg(long, default_value_t = 1.0)]
+    mse: f64,
+    #[arg(long, default_value_t = 1.0)]
+    lpips: f64,
+    /// VGG16 + LPIPS weights (default: those `make weights` converted).
+    #[arg(long)]
+    vgg16: Option<PathBuf>,
+    #[arg(long)]
+    out: PathBuf,
+}
+
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum CameraPathArg {
     Fixed,
@@ -486,13 +524,15 @@ fn main() -> Result<()> {
                 apps::animate::resolve_motion(&args.motion, &model.context.model, args.fps)?;
             let yaw = args.yaw.to_radians();
             let request = apps::animate::AnimateRequest {
-                seed: args.seed,
+                identity: apps::animate::Identity::Seed {
+                    seed: args.seed,
+                    truncation: args.truncation,
+                },
                 motion,
                 camera: match args.camera {
                     CameraPathArg::Fixed => apps::animate::CameraPath::Fixed { yaw },
                     CameraPathArg::Orbit => apps::animate::CameraPath::Orbit { yaw },
                 },
-                truncation: args.truncation,
                 batch: args.batch,
                 out: args.out,
                 mp4: !args.no_mp4,
@@ -511,6 +551,51 @@ fn main() -> Result<()> {
                 (None, Some(note)) => eprintln!("{note}"),
                 (None, None) => {}
             }
+            Ok(())
+        }
+        Command::Invert(args) => {
+            let source = match (args.data, args.entry, args.image, args.label) {
+                (Some(data), Some(name), image, _) => apps::invert::PhotoSource::DatasetEntry {
+                    data,
+                    name,
+                    image,
+                },
+                (None, _, Some(image), Some(label)) => {
+                    apps::invert::PhotoSource::Files { image, label }
+                }
+                _ => anyhow::bail!(
+                    "invert needs the photo's label: --image PHOTO --label FILE.json, or --data DIR --entry NAME"
+                ),
+            };
+            let lpips_weights = match args.vgg16 {
+                Some(path) => path,
+                None => avatargen::perceptual::default_vgg16_weights()?,
+            };
+            let model = args.model.load()?;
+            let report = apps::invert::run(
+                &model,
+                &apps::invert::InvertRequest {
+                    source,
+                    settings: apps::invert::InversionSettings {
+                        steps: args.steps,
+                        w_plus_steps: args.w_plus_steps,
+                        learning_rate: args.lr,
+                        mse_weight: args.mse,
+                        lpips_weight: args.lpips,
+                    },
+                    lpips_weights,
+                    out: args.out.clone(),
+                },
+            )?;
+            eprintln!(
+                "reconstruction: PSNR {:.2} dB, LPIPS {:.4} ({} + {} steps in {:.0} s); wrote {}",
+                report.psnr,
+                report.lpips,
+                report.steps,
+                report.w_plus_steps,
+                report.seconds,
+                args.out.join("report.json").display()
+            );
             Ok(())
         }
         Command::Mesh(args) => {

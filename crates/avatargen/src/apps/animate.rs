@@ -34,13 +34,21 @@ pub enum CameraPath {
     Orbit { yaw: f32 },
 }
 
-#[derive(Debug, Clone)]
+/// Whose avatar is animated.
+#[derive(Debug)]
+pub enum Identity {
+    /// A seed's latent through the mapping network, truncated towards the average w.
+    Seed { seed: u64, truncation: f64 },
+    /// Given ws (1, num_ws, w_dim), as `invert` recovers them from a photo.
+    Latent(Tensor),
+}
+
+#[derive(Debug)]
 pub struct AnimateRequest {
-    pub seed: u64,
+    pub identity: Identity,
     /// The motion at the frame rate of the output.
     pub motion: Motion,
     pub camera: CameraPath,
-    pub truncation: f64,
     /// Frames per forward pass.
     pub batch: usize,
     pub out: PathBuf,
@@ -149,16 +157,11 @@ pub fn run(model: &LoadedGenerator, request: &AnimateRequest) -> Result<AnimateR
         "animate {bar:40} {pos}/{len} frames [{elapsed}<{eta}]",
     )?);
     let started = Instant::now();
-    let images = render_motion(
-        model,
-        request.seed,
-        &conditioning,
-        frames,
-        &cameras,
-        request.truncation,
-        request.batch,
-        Some(&bar),
-    )?;
+    let ws = match &request.identity {
+        Identity::Seed { seed, truncation } => seed_ws(model, *seed, &conditioning, *truncation),
+        Identity::Latent(ws) => ws.shallow_clone(),
+    };
+    let images = render_ws(model, &ws, frames, &cameras, request.batch, Some(&bar))?;
     let render_seconds = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
 
@@ -194,17 +197,32 @@ pub fn run(model: &LoadedGenerator, request: &AnimateRequest) -> Result<AnimateR
     })
 }
 
-/// The images of `seed` in `poses` from `cameras` (one each), conditioned on
-/// `conditioning`, `batch` frames a pass from one synthesis of the seed's tri-plane:
-/// the same images as [`LoadedGenerator::render_seed`] gives pose by pose.
-#[allow(clippy::too_many_arguments)]
-pub fn render_motion(
+/// The ws (1, num_ws, w_dim) of `seed` conditioned on `conditioning`, as
+/// [`LoadedGenerator::render_seed`] maps them.
+pub fn seed_ws(
     model: &LoadedGenerator,
     seed: u64,
     conditioning: &Camera,
+    truncation: f64,
+) -> Tensor {
+    let device = model.device();
+    let z = latent(seed, model.config().generator.z_dim)
+        .view([1, -1])
+        .to_device(device);
+    let c = Tensor::from_slice(&conditioning.to_label())
+        .view([1, -1])
+        .to_device(device);
+    tch::no_grad(|| model.generator.map(&z, &c, truncation, false))
+}
+
+/// The images of one identity, ws (1, num_ws, w_dim), in `poses` from `cameras` (one
+/// each), `batch` frames a pass from one synthesis of its tri-plane: the same images as
+/// [`LoadedGenerator::render_seed`] gives pose by pose.
+pub fn render_ws(
+    model: &LoadedGenerator,
+    ws: &Tensor,
     poses: &[BodyPose],
     cameras: &[Camera],
-    truncation: f64,
     batch: usize,
     bar: Option<&ProgressBar>,
 ) -> Result<Vec<RgbImage>> {
@@ -220,15 +238,10 @@ pub fn render_motion(
     );
     let device = model.device();
     let generator = &model.generator;
-    let options = GenerateOptions::inference(model.config(), truncation);
-    let z = latent(seed, model.config().generator.z_dim)
-        .view([1, -1])
-        .to_device(device);
-    let c = Tensor::from_slice(&conditioning.to_label())
-        .view([1, -1])
-        .to_device(device);
+    let options = GenerateOptions::inference(model.config(), 1.0);
     tch::no_grad(|| -> Result<Vec<RgbImage>> {
-        let (ws, planes) = generator.synthesize(&z, &c, &options);
+        let ws = ws.to_device(device);
+        let planes = generator.triplane(&ws, options.noise);
         let mut images = Vec::with_capacity(poses.len());
         for (pose_chunk, camera_chunk) in poses.chunks(batch).zip(cameras.chunks(batch)) {
             let b = pose_chunk.len() as i64;

@@ -1,5 +1,5 @@
 //! What the commands do, built on the library: `generate` (grids and turntables),
-//! `animate` (one identity driven by a motion),
+//! `animate` (one identity driven by a motion), `invert` (a person from one photo),
 //! `mesh` (marching cubes of d), `body` (the body model posed, as mesh and views), the
 //! demo with its report, and the benchmarks. The CLI parses flags and calls these.
 
@@ -11,5 +11,6 @@ pub mod cameras;
 pub mod demo;
 pub mod evaluate;
 pub mod generate;
+pub mod invert;
 pub mod mesh;
 pub mod preview;

@@ -169,10 +169,12 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
     let animation = super::animate::run(
         &model,
         &super::animate::AnimateRequest {
-            seed: 0,
+            identity: super::animate::Identity::Seed {
+                seed: 0,
+                truncation: 0.7,
+            },
             motion: avatargen_body::BuiltinMotion::Walk.motion(12.0)?,
             camera: super::animate::CameraPath::Orbit { yaw: 0.0 },
-            truncation: 0.7,
             batch: super::animate::DEFAULT_BATCH,
             out: out.join("animation"),
             mp4: false,
