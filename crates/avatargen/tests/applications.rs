@@ -244,3 +244,119 @@ fn inversion_recovers_an_image_the_generator_made_from_a_known_latent() {
         .iter()
         .all(|t| t.requires_grad()));
 }
+
+/// The canonical body itself as the mesh to rig: its skinned positions must be the body
+/// model's own posed vertices.
+fn canonical_body_mesh(model: &LoadedGenerator) -> avatargen_geometry::TriMesh {
+    let context = &model.context;
+    avatargen_geometry::TriMesh::new(
+        tensor_to_points(&context.canonical.vertices),
+        context.model.faces.clone(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn the_rig_skins_the_canonical_body_into_the_body_models_own_poses() {
+    use avatargen::apps::rig;
+    let model = LoadedGenerator::random_init(&small_config(), 0, Device::Cpu).unwrap();
+    let mesh = canonical_body_mesh(&model);
+    let rigged = rig::rig_mesh(&model.context, &mesh, None).unwrap();
+    let rest = rig::rest_joints(&model.context);
+    // In the bind pose (the Da-pose) nothing moves.
+    let bound = rig::skin(&rigged, &rest, &mesh.positions, &avatargen_body::da_pose());
+    let still = bound
+        .iter()
+        .zip(&mesh.positions)
+        .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
+    assert!(still < 1e-5, "the bind pose moves vertices by {still} m");
+    // In other poses the skin is the body model's LBS (up to the top-4 truncation of
+    // its weights).
+    let body = &model.context.model;
+    for name in ["walk", "wave", "squat"] {
+        let mut pose = avatargen_body::assets::asset_pose(name).unwrap();
+        pose.transl = [0.1, -0.05, 0.3];
+        pose.global_orient = [0.2, 0.7, -0.1];
+        let skinned = rig::skin(&rigged, &rest, &mesh.positions, &pose);
+        let params = BodyParams::from_poses(
+            std::slice::from_ref(&pose),
+            body.num_betas(),
+            Device::Cpu,
+            tch::Kind::Float,
+        );
+        let reference = tensor_to_points(&tch::no_grad(|| body.forward(&params).vertices.get(0)));
+        let errors: Vec<f32> = skinned
+            .iter()
+            .zip(&reference)
+            .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f32>().sqrt())
+            .collect();
+        let mean = errors.iter().sum::<f32>() / errors.len() as f32;
+        let worst = errors.iter().cloned().fold(0.0f32, f32::max);
+        eprintln!("{name}: mean {mean:.5} m, worst {worst:.4} m");
+        assert!(
+            mean < 2e-3 && worst < 0.02,
+            "{name}: mean {mean} m, worst {worst} m"
+        );
+    }
+}
+
+#[test]
+fn a_rigged_glb_with_a_motion_round_trips_and_passes_the_khronos_validator() {
+    use avatargen::apps::rig;
+    use avatargen_geometry::io::gltf;
+    let model = LoadedGenerator::random_init(&small_config(), 0, Device::Cpu).unwrap();
+    let mesh = canonical_body_mesh(&model);
+    let motion = BuiltinMotion::Wave.motion(5.0).unwrap();
+    let rigged = rig::rig_mesh(&model.context, &mesh, Some(&motion)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("avatar.glb");
+    gltf::write_rigged_glb(&path, &mesh, &rigged).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let glb = gltf::Glb::parse(&bytes).unwrap();
+    let json = &glb.json;
+    assert_eq!(json["skins"][0]["joints"].as_array().unwrap().len(), 24);
+    assert_eq!(json["nodes"][1]["name"], "pelvis");
+    assert_eq!(json["nodes"][0]["skin"], 0);
+    // 24 rotation channels and the root's translation, a frame per pose.
+    let channels = json["animations"][0]["channels"].as_array().unwrap();
+    assert_eq!(channels.len(), 25);
+    let input = json["animations"][0]["samplers"][0]["input"]
+        .as_u64()
+        .unwrap() as usize;
+    assert_eq!(json["accessors"][input]["count"], motion.frames.len());
+    let back = gltf::read_glb(&path).unwrap();
+    assert_eq!(back.positions, mesh.positions);
+
+    let has_node = std::process::Command::new("node")
+        .arg("--version")
+        .output()
+        .is_ok();
+    if !has_node {
+        eprintln!("node is not installed: the Khronos validator part of this test is skipped");
+        return;
+    }
+    let tools = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/gltf");
+    assert!(
+        tools.join("node_modules/gltf-validator").exists(),
+        "the glTF validator is not installed: run `make setup` (npm install in tools/gltf)"
+    );
+    let out = std::process::Command::new("node")
+        .arg(tools.join("validate.js"))
+        .arg(&path)
+        .output()
+        .unwrap();
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{report} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
+    assert_eq!(report["errors"], 0, "{report}");
+    assert_eq!(report["warnings"], 0, "{report}");
+    eprintln!(
+        "validator: {} errors, {} warnings, {} infos",
+        report["errors"], report["warnings"], report["infos"]
+    );
+}

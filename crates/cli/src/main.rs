@@ -432,6 +432,17 @@ struct MeshArgs {
     /// Extract the canonical (Da-pose, zero-shape) avatar.
     #[arg(long)]
     canonical: bool,
+    /// The canonical avatar bound to the body's 24-joint skeleton as a glTF skin (.glb
+    /// only), for Blender, Unity or three.js.
+    #[arg(long, conflicts_with = "pose")]
+    rigged: bool,
+    /// With --rigged: a motion (walk, turn, wave, an AMASS .npz or a JSON sequence) as
+    /// the file's animation track.
+    #[arg(long, requires = "rigged")]
+    motion: Option<String>,
+    /// Frames per second of the --motion track.
+    #[arg(long, default_value_t = 25.0, requires = "motion")]
+    fps: f64,
     #[arg(long, default_value_t = 256)]
     resolution: usize,
     #[arg(long, default_value_t = 0.7)]
@@ -600,15 +611,47 @@ fn main() -> Result<()> {
         }
         Command::Mesh(args) => {
             let model = args.model.load()?;
-            let space = if args.canonical {
+            if args.rigged {
+                let glb = args
+                    .out
+                    .extension()
+                    .is_some_and(|e| e.eq_ignore_ascii_case("glb"));
+                anyhow::ensure!(
+                    glb,
+                    "--rigged writes a skinned glTF: --out must end in .glb (got {})",
+                    args.out.display()
+                );
+            }
+            let space = if args.canonical || args.rigged {
                 apps::mesh::MeshSpace::Canonical
             } else {
                 apps::mesh::MeshSpace::Posed(pose_or_a_pose(&args.pose)?)
             };
             let mesh =
                 apps::mesh::extract(&model, args.seed, &space, args.resolution, args.truncation)?;
-            avatargen_geometry::io::write_mesh(&args.out, &mesh)
-                .with_context(|| format!("cannot write {}", args.out.display()))?;
+            if args.rigged {
+                let motion = match &args.motion {
+                    Some(spec) => Some(apps::animate::resolve_motion(
+                        spec,
+                        &model.context.model,
+                        args.fps,
+                    )?),
+                    None => None,
+                };
+                let rig = apps::rig::rig_mesh(&model.context, &mesh, motion.as_ref())?;
+                avatargen_geometry::io::gltf::write_rigged_glb(&args.out, &mesh, &rig)
+                    .with_context(|| format!("cannot write {}", args.out.display()))?;
+                if let Some(m) = &motion {
+                    eprintln!(
+                        "rigged to the 24-joint skeleton, with a {}-frame animation at {} fps",
+                        m.frames.len(),
+                        m.fps
+                    );
+                }
+            } else {
+                avatargen_geometry::io::write_mesh(&args.out, &mesh)
+                    .with_context(|| format!("cannot write {}", args.out.display()))?;
+            }
             eprintln!(
                 "wrote {} ({} vertices, {} triangles)",
                 args.out.display(),

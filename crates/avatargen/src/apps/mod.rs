@@ -14,3 +14,4 @@ pub mod generate;
 pub mod invert;
 pub mod mesh;
 pub mod preview;
+pub mod rig;

@@ -9,6 +9,12 @@
 //! int). One node, one scene, one material (white base colour, not metallic, fully rough)
 //! so viewers (Blender, three.js) show the vertex colours as they are.
 //!
+//! With a [`Rig`] the mesh is skinned: `JOINTS_0` (unsigned byte VEC4) and `WEIGHTS_0`
+//! (float VEC4) per vertex, the joints as nodes after the mesh node (translation and
+//! rotation each, children by the parent table), a skin with the inverse bind matrices,
+//! and optionally one animation (linear samplers: a rotation per joint, the root's
+//! translation) over a shared time accessor with its `min`/`max`.
+//!
 //! Read: the triangle primitives of the first mesh, merged (node transforms are not
 //! applied); float positions and normals; colours as float or normalised unsigned
 //! byte/short, VEC3 or VEC4 (alpha dropped); indices of any unsigned type or none. The
@@ -57,7 +63,136 @@ pub fn write_glb(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), GeometryE
 
 /// The `.glb` bytes of `mesh` (checked first).
 pub fn encode_glb(mesh: &TriMesh) -> Result<Vec<u8>, GeometryError> {
+    encode_rigged_glb(mesh, None)
+}
+
+/// A skeleton that deforms the mesh by glTF skinning: the joints are nodes under their
+/// parents, and a vertex moves as Σ wₖ · N(jₖ) · IBM(jₖ) · v with N a joint node's world
+/// matrix. Invariants (checked on writing): parents precede their children and there is
+/// one root, rotations are unit quaternions, each vertex's four weights are non-negative
+/// and sum to 1, animation times increase.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rig {
+    pub joint_names: Vec<String>,
+    pub parents: Vec<Option<usize>>,
+    /// Each joint's bind-pose transform relative to its parent: translation, and rotation
+    /// as a unit quaternion (x, y, z, w).
+    pub translations: Vec<Vec3>,
+    pub rotations: Vec<[f32; 4]>,
+    /// The inverse of each joint's bind-pose world matrix, column-major as glTF stores it.
+    pub inverse_bind_matrices: Vec<[f32; 16]>,
+    /// Per vertex, four joints and their weights.
+    pub vertex_joints: Vec<[u8; 4]>,
+    pub vertex_weights: Vec<[f32; 4]>,
+    pub animation: Option<RigAnimation>,
+}
+
+/// A track over the joints: every joint's rotation and the root's translation per frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RigAnimation {
+    pub name: String,
+    /// Seconds, increasing.
+    pub times: Vec<f32>,
+    /// `rotations[frame][joint]`, unit quaternions (x, y, z, w).
+    pub rotations: Vec<Vec<[f32; 4]>>,
+    /// The root joint's translation (relative to its parent, the scene) per frame.
+    pub root_translations: Vec<Vec3>,
+}
+
+impl Rig {
+    fn validate(&self, vertices: usize) -> Result<(), GeometryError> {
+        let bad = |m: String| Err(GeometryError::Invalid(format!("rig: {m}")));
+        let n = self.joint_names.len();
+        if n == 0 || n > 255 {
+            return bad(format!("{n} joints (1 to 255 are supported)"));
+        }
+        if self.parents.len() != n
+            || self.translations.len() != n
+            || self.rotations.len() != n
+            || self.inverse_bind_matrices.len() != n
+        {
+            return bad("joint lists of different lengths".into());
+        }
+        if self.parents.iter().filter(|p| p.is_none()).count() != 1 || self.parents[0].is_some() {
+            return bad("joint 0 must be the one root".into());
+        }
+        if let Some(j) = (0..n).find(|&j| self.parents[j].is_some_and(|p| p >= j)) {
+            return bad(format!("joint {j}'s parent does not precede it"));
+        }
+        let unit = |q: &[f32; 4]| {
+            let norm: f32 = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+            q.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-4
+        };
+        if !self.rotations.iter().all(unit) {
+            return bad("a bind rotation is not a unit quaternion".into());
+        }
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        if !self.translations.iter().all(|t| finite(t))
+            || !self.inverse_bind_matrices.iter().all(|m| finite(m))
+        {
+            return bad("a non-finite bind transform".into());
+        }
+        if self.vertex_joints.len() != vertices || self.vertex_weights.len() != vertices {
+            return bad(format!(
+                "joints and weights for {vertices} vertices expected"
+            ));
+        }
+        for (v, (joints, weights)) in self
+            .vertex_joints
+            .iter()
+            .zip(&self.vertex_weights)
+            .enumerate()
+        {
+            let sum: f32 = weights.iter().sum();
+            if joints.iter().any(|&j| j as usize >= n)
+                || weights.iter().any(|w| !(w.is_finite() && *w >= 0.0))
+                || (sum - 1.0).abs() > 1e-3
+            {
+                return bad(format!("vertex {v}: joints {joints:?} weights {weights:?}"));
+            }
+        }
+        if let Some(a) = &self.animation {
+            let frames = a.times.len();
+            if frames == 0 || a.rotations.len() != frames || a.root_translations.len() != frames {
+                return bad(
+                    "an animation needs times, rotations and translations per frame".into(),
+                );
+            }
+            if !a.times.windows(2).all(|t| t[1] > t[0]) || !finite(&a.times) {
+                return bad("animation times must be finite and increasing".into());
+            }
+            if a.rotations
+                .iter()
+                .any(|r| r.len() != n || !r.iter().all(unit))
+                || !a.root_translations.iter().all(|t| finite(t))
+            {
+                return bad("an animation frame has a bad rotation or translation".into());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Writes `mesh` deformed by `rig` (joints, weights, skeleton and any animation) as
+/// binary glTF, through a temporary file renamed into place.
+pub fn write_rigged_glb(
+    path: impl AsRef<Path>,
+    mesh: &TriMesh,
+    rig: &Rig,
+) -> Result<(), GeometryError> {
+    let path = path.as_ref();
+    check_for_writing(path, mesh)?;
+    let bytes = encode_rigged_glb(mesh, Some(rig))?;
+    write_atomically(path, |w| w.write_all(&bytes))
+}
+
+/// The `.glb` bytes of `mesh`, skinned to `rig` when given. The mesh is node 0 (a scene
+/// root, as the specification asks of skinned meshes); joint j is node j + 1.
+pub fn encode_rigged_glb(mesh: &TriMesh, rig: Option<&Rig>) -> Result<Vec<u8>, GeometryError> {
     mesh.validate()?;
+    if let Some(rig) = rig {
+        rig.validate(mesh.positions.len())?;
+    }
     let mut bin = Vec::new();
     let mut views = Vec::new();
     let mut accessors = Vec::new();
@@ -106,11 +241,107 @@ pub fn encode_glb(mesh: &TriMesh) -> Result<Vec<u8>, GeometryError> {
     }));
     let index_accessor = accessors.len() - 1;
 
-    let document = json!({
+    let mut nodes = vec![json!({ "mesh": 0, "name": "avatar" })];
+    let mut scene_nodes = vec![0];
+    let mut skins = Vec::new();
+    let mut animations = Vec::new();
+    if let Some(rig) = rig {
+        let joints: Vec<u8> = rig.vertex_joints.iter().flatten().copied().collect();
+        let view = push_view(&mut bin, &mut views, ARRAY_BUFFER, joints);
+        accessors.push(json!({
+            "bufferView": view, "componentType": UNSIGNED_BYTE,
+            "count": rig.vertex_joints.len(), "type": "VEC4",
+        }));
+        attributes.insert("JOINTS_0".into(), json!(accessors.len() - 1));
+        let weights: Vec<u8> = rig
+            .vertex_weights
+            .iter()
+            .flatten()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let view = push_view(&mut bin, &mut views, ARRAY_BUFFER, weights);
+        accessors.push(json!({
+            "bufferView": view, "componentType": FLOAT,
+            "count": rig.vertex_weights.len(), "type": "VEC4",
+        }));
+        attributes.insert("WEIGHTS_0".into(), json!(accessors.len() - 1));
+        let matrices: Vec<u8> = rig
+            .inverse_bind_matrices
+            .iter()
+            .flatten()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let view = push_untargeted_view(&mut bin, &mut views, matrices);
+        accessors.push(json!({
+            "bufferView": view, "componentType": FLOAT,
+            "count": rig.inverse_bind_matrices.len(), "type": "MAT4",
+        }));
+        let matrices_accessor = accessors.len() - 1;
+        let n = rig.joint_names.len();
+        for j in 0..n {
+            let children: Vec<usize> = (0..n)
+                .filter(|&c| rig.parents[c] == Some(j))
+                .map(|c| c + 1)
+                .collect();
+            let mut node = json!({
+                "name": rig.joint_names[j],
+                "translation": rig.translations[j].map(f64::from),
+                "rotation": rig.rotations[j].map(f64::from),
+            });
+            if !children.is_empty() {
+                node["children"] = json!(children);
+            }
+            nodes.push(node);
+        }
+        nodes[0]["skin"] = json!(0);
+        scene_nodes.push(1);
+        skins.push(json!({
+            "inverseBindMatrices": matrices_accessor,
+            "joints": (1..=n).collect::<Vec<_>>(),
+            "skeleton": 1,
+        }));
+        if let Some(a) = &rig.animation {
+            let times: Vec<u8> = a.times.iter().flat_map(|t| t.to_le_bytes()).collect();
+            let view = push_untargeted_view(&mut bin, &mut views, times);
+            let (first, last) = (a.times[0] as f64, a.times[a.times.len() - 1] as f64);
+            accessors.push(json!({
+                "bufferView": view, "componentType": FLOAT, "count": a.times.len(),
+                "type": "SCALAR", "min": [first], "max": [last],
+            }));
+            let input = accessors.len() - 1;
+            let mut samplers = Vec::new();
+            let mut channels = Vec::new();
+            for j in 0..n {
+                let values: Vec<u8> = a
+                    .rotations
+                    .iter()
+                    .flat_map(|frame| frame[j])
+                    .flat_map(|v| v.to_le_bytes())
+                    .collect();
+                let view = push_untargeted_view(&mut bin, &mut views, values);
+                accessors.push(json!({
+                    "bufferView": view, "componentType": FLOAT, "count": a.times.len(), "type": "VEC4",
+                }));
+                samplers.push(json!({ "input": input, "output": accessors.len() - 1, "interpolation": "LINEAR" }));
+                channels.push(json!({ "sampler": samplers.len() - 1, "target": { "node": j + 1, "path": "rotation" } }));
+            }
+            let view = push_untargeted_view(&mut bin, &mut views, floats(&a.root_translations));
+            accessors.push(json!({
+                "bufferView": view, "componentType": FLOAT, "count": a.times.len(), "type": "VEC3",
+            }));
+            samplers.push(
+                json!({ "input": input, "output": accessors.len() - 1, "interpolation": "LINEAR" }),
+            );
+            channels.push(json!({ "sampler": samplers.len() - 1, "target": { "node": 1, "path": "translation" } }));
+            animations.push(json!({ "name": a.name, "samplers": samplers, "channels": channels }));
+        }
+    }
+
+    let mut document = json!({
         "asset": { "version": "2.0", "generator": "avatargen" },
         "scene": 0,
-        "scenes": [{ "nodes": [0] }],
-        "nodes": [{ "mesh": 0, "name": "avatar" }],
+        "scenes": [{ "nodes": scene_nodes }],
+        "nodes": nodes,
         "meshes": [{
             "name": "avatar",
             "primitives": [{
@@ -130,6 +361,12 @@ pub fn encode_glb(mesh: &TriMesh) -> Result<Vec<u8>, GeometryError> {
         "bufferViews": views,
         "accessors": accessors,
     });
+    if !skins.is_empty() {
+        document["skins"] = json!(skins);
+    }
+    if !animations.is_empty() {
+        document["animations"] = json!(animations);
+    }
     let json_bytes = serde_json::to_vec(&document)
         .map_err(|e| GeometryError::Invalid(format!("glTF JSON: {e}")))?;
     glb_container(json_bytes, bin)
@@ -141,6 +378,15 @@ fn push_view(bin: &mut Vec<u8>, views: &mut Vec<Value>, target: u32, data: Vec<u
     views.push(json!({
         "buffer": 0, "byteOffset": bin.len(), "byteLength": data.len(), "target": target,
     }));
+    bin.extend(data);
+    views.len() - 1
+}
+
+/// As [`push_view`] for data that is not a vertex attribute or index list (inverse bind
+/// matrices, animation tracks): glTF gives such views no target.
+fn push_untargeted_view(bin: &mut Vec<u8>, views: &mut Vec<Value>, data: Vec<u8>) -> usize {
+    pad_to_four(bin, 0);
+    views.push(json!({ "buffer": 0, "byteOffset": bin.len(), "byteLength": data.len() }));
     bin.extend(data);
     views.len() - 1
 }
