@@ -360,3 +360,138 @@ fn a_rigged_glb_with_a_motion_round_trips_and_passes_the_khronos_validator() {
         report["errors"], report["warnings"], report["infos"]
     );
 }
+
+/// Serves `routes` (URL prefix → folder or file) on 127.0.0.1 until the test ends; returns
+/// the port. Just enough HTTP for a page, its ES modules and a .glb.
+fn serve(routes: Vec<(String, std::path::PathBuf)>) -> u16 {
+    use std::io::{BufRead, BufReader, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        for stream in listener.incoming().flatten() {
+            let mut reader = BufReader::new(stream.try_clone().unwrap());
+            let mut request = String::new();
+            if reader.read_line(&mut request).is_err() {
+                continue;
+            }
+            let path = request
+                .split_whitespace()
+                .nth(1)
+                .unwrap_or("/")
+                .split('?')
+                .next()
+                .unwrap()
+                .to_string();
+            let file = routes.iter().find_map(|(prefix, target)| {
+                path.strip_prefix(prefix.as_str()).map(|rest| {
+                    if rest.is_empty() {
+                        target.clone()
+                    } else {
+                        target.join(rest.trim_start_matches('/'))
+                    }
+                })
+            });
+            let mut stream = stream;
+            match file.and_then(|f| std::fs::read(&f).ok().map(|b| (f, b))) {
+                Some((f, body)) => {
+                    let kind = match f.extension().and_then(|e| e.to_str()) {
+                        Some("js") => "text/javascript",
+                        Some("html") => "text/html",
+                        _ => "application/octet-stream",
+                    };
+                    let _ = write!(stream, "HTTP/1.1 200 OK\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n", body.len());
+                    let _ = stream.write_all(&body);
+                }
+                None => {
+                    let _ = write!(
+                        stream,
+                        "HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+                    );
+                }
+            }
+        }
+    });
+    port
+}
+
+#[test]
+fn three_js_in_chromium_plays_the_rigged_glb_as_our_renderer_poses_it() {
+    use avatargen::apps::rig;
+    let has_chromium = std::process::Command::new("chromium")
+        .arg("--version")
+        .output()
+        .is_ok();
+    if !has_chromium {
+        eprintln!("chromium is not installed (Debian: apt install chromium): this test is skipped");
+        return;
+    }
+    let tools = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/gltf");
+    assert!(
+        tools
+            .join("node_modules/three/build/three.module.js")
+            .exists(),
+        "three.js is not installed: run `make setup` (npm install in tools/gltf)"
+    );
+    let model = LoadedGenerator::random_init(&small_config(), 0, Device::Cpu).unwrap();
+    let mesh = canonical_body_mesh(&model);
+    let motion = BuiltinMotion::Walk.motion(5.0).unwrap();
+    let rigged = rig::rig_mesh(&model.context, &mesh, Some(&motion)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let glb = dir.path().join("avatar.glb");
+    avatargen_geometry::io::gltf::write_rigged_glb(&glb, &mesh, &rigged).unwrap();
+    let port = serve(vec![
+        ("/three".into(), tools.join("node_modules/three")),
+        ("/view.html".into(), tools.join("view.html")),
+        ("/avatar.glb".into(), glb.clone()),
+    ]);
+    let rest = rig::rest_joints(&model.context);
+    let size = 96;
+    for (frame, yaw) in [(3usize, 0.4f32), (8, 2.0)] {
+        let pose = &motion.frames[frame];
+        let skinned = rig::skin(&rigged, &rest, &mesh.positions, pose);
+        let posed = avatargen_geometry::TriMesh::new(skinned, mesh.triangles.clone()).unwrap();
+        let (lo, hi) = posed.bounds();
+        let target = [
+            0.5 * (lo[0] + hi[0]),
+            0.5 * (lo[1] + hi[1]),
+            0.5 * (lo[2] + hi[2]),
+        ];
+        let camera = Camera::orbit(yaw, 0.1, 9.0, target, 15.0).unwrap();
+        let ours = avatargen_geometry::raster::silhouette(&posed, &camera, size, size, 1).unwrap();
+        let eye = camera.position();
+        let url = format!(
+            "http://127.0.0.1:{port}/view.html?glb=/avatar.glb&t={}&eye={},{},{}&target={},{},{}&fov=15&size={size}",
+            frame as f64 / motion.fps, eye[0], eye[1], eye[2], target[0], target[1], target[2]
+        );
+        let shot = dir.path().join(format!("frame{frame}.png"));
+        let out = std::process::Command::new("chromium")
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader",
+            ])
+            .arg(format!("--window-size={size},{size}"))
+            .arg(format!("--screenshot={}", shot.display()))
+            .args(["--virtual-time-budget=20000", &url])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let theirs = avatargen::io::images::read_png(&shot).unwrap();
+        assert_eq!((theirs.width, theirs.height), (size, size));
+        let (mut both, mut either) = (0usize, 0usize);
+        for (i, &o) in ours.iter().enumerate() {
+            let (a, b) = (o > 127, theirs.data[3 * i] > 127);
+            both += (a && b) as usize;
+            either += (a || b) as usize;
+        }
+        let iou = both as f64 / either.max(1) as f64;
+        eprintln!("frame {frame}, yaw {yaw}: silhouette IoU {iou:.4} over {either} pixels");
+        assert!(either > 300, "the body is in view");
+        assert!(iou > 0.95, "three.js and our renderer disagree: IoU {iou}");
+    }
+}

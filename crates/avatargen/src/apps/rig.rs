@@ -153,10 +153,7 @@ pub fn rig_mesh(context: &BodyContext, mesh: &TriMesh, motion: Option<&Motion>) 
 
 /// The four strongest joints of each mesh vertex and their weights (summing to 1): the
 /// skinning weights of its nearest canonical-body vertices, blended by inverse distance.
-pub fn transfer_weights(
-    context: &BodyContext,
-    mesh: &TriMesh,
-) -> Result<VertexSkin> {
+pub fn transfer_weights(context: &BodyContext, mesh: &TriMesh) -> Result<VertexSkin> {
     let body = tensor_to_points(&context.canonical.vertices);
     let rows = context.model.weights_rows();
     let tree = KdTree::build(&body)?;
