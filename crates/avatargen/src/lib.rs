@@ -25,5 +25,6 @@ pub mod model;
 pub mod perceptual;
 pub mod rendering;
 pub mod stylegan;
+pub mod text;
 pub mod timing;
 pub mod training;

@@ -495,3 +495,132 @@ fn three_js_in_chromium_plays_the_rigged_glb_as_our_renderer_poses_it() {
         assert!(iou > 0.95, "three.js and our renderer disagree: IoU {iou}");
     }
 }
+
+#[test]
+fn the_clip_tokenizer_matches_the_reference_packages_own() {
+    // Ids written by clip-anytorch's own SimpleTokenizer (tools/clip_tokenizer_reference.py).
+    let vocabulary = avatargen::apps::edit::default_vocabulary().expect("run `make clip-vocab`");
+    let tokenizer = avatargen::text::ClipTokenizer::load(&vocabulary).unwrap();
+    assert_eq!(tokenizer.vocabulary_size(), 49_408);
+    assert_eq!((tokenizer.start, tokenizer.end), (49_406, 49_407));
+    let fixture =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/clip_tokens.json");
+    let cases: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(fixture).unwrap()).unwrap();
+    assert!(cases.len() >= 15);
+    for case in &cases {
+        let text = case["text"].as_str().unwrap();
+        let expected: Vec<u32> = case["ids"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as u32)
+            .collect();
+        assert_eq!(tokenizer.encode(text), expected, "{text:?}");
+    }
+    let padded = tokenizer.encode_padded("a long red dress").unwrap();
+    assert_eq!(padded.len(), 77);
+    assert_eq!(&padded[..6], &[49_406, 320, 1538, 736, 2595, 49_407]);
+    assert!(padded[6..].iter().all(|&t| t == 0));
+    assert!(tokenizer.encode_padded(&"dress ".repeat(80)).is_err());
+}
+
+/// A small CLIP-shaped TorchScript module (encode_image, encode_text), written by the
+/// torch in .venv.
+fn write_small_clip(path: &std::path::Path) {
+    let python = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+    let script = r#"
+import sys, torch
+torch.manual_seed(0)
+class SmallClip(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.conv = torch.nn.Conv2d(3, 16, 5, stride=2)
+        self.image_proj = torch.nn.Linear(16, 24)
+        self.token = torch.nn.Embedding(49408, 24)
+    @torch.jit.export
+    def encode_image(self, x: torch.Tensor) -> torch.Tensor:
+        return self.image_proj(torch.relu(self.conv(x)).mean((2, 3)))
+    @torch.jit.export
+    def encode_text(self, t: torch.Tensor) -> torch.Tensor:
+        return self.token(t).mean(1)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.encode_image(x)
+torch.jit.script(SmallClip()).save(sys.argv[1])
+"#;
+    // TorchScript reads the class's source, so the script must be a file.
+    let source = path.with_extension("py");
+    std::fs::write(&source, script).unwrap();
+    let out = std::process::Command::new(&python)
+        .arg(&source)
+        .arg(path)
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e} (run `make setup`)", python.display()));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn the_edit_loop_raises_clip_similarity_on_a_leash() {
+    use avatargen::apps::edit;
+    let dir = tempfile::tempdir().unwrap();
+    let clip_path = dir.path().join("small_clip.pt");
+    write_small_clip(&clip_path);
+    let clip = avatargen::text::Clip::load(&clip_path, 32, Device::Cpu).unwrap();
+    let tokenizer =
+        avatargen::text::ClipTokenizer::load(&edit::default_vocabulary().unwrap()).unwrap();
+    let model = LoadedGenerator::random_init(&small_config(), 5, Device::Cpu).unwrap();
+    let (_, cameras) = edit::edit_views(&model).unwrap();
+    let origin = animate::seed_ws(&model, 2, &cameras[0], 0.7);
+    let run = |l2: f64| {
+        let settings = edit::EditSettings {
+            steps: 25,
+            learning_rate: 0.05,
+            l2_weight: l2,
+            truncation: 0.7,
+        };
+        edit::edit_towards(
+            &model,
+            &clip,
+            &tokenizer,
+            &origin,
+            &origin,
+            "a long red dress",
+            &settings,
+            None,
+        )
+        .unwrap()
+    };
+    let (edited, free) = run(0.0);
+    eprintln!(
+        "similarity {:.4} -> {:.4}, moved {:.3}; loss {:.4} -> {:.4}",
+        free.similarity_before,
+        free.similarity_after,
+        free.distance,
+        free.losses[0],
+        free.losses.last().unwrap()
+    );
+    assert!(
+        free.losses.last().unwrap() < &free.losses[0],
+        "the loss falls"
+    );
+    assert!(free.similarity_after > free.similarity_before + 0.01);
+    assert!(free.distance > 0.0);
+    assert_ne!(edited.size(), [0]);
+    // A strong leash keeps the latent much closer to the seed's.
+    let (_, leashed) = run(10.0);
+    assert!(
+        leashed.distance < 0.5 * free.distance,
+        "{} vs {}",
+        leashed.distance,
+        free.distance
+    );
+    assert!(model
+        .vs
+        .trainable_variables()
+        .iter()
+        .all(|t| t.requires_grad()));
+}

@@ -40,6 +40,9 @@ enum Command {
     /// Reconstruct the person of one photo: fit the latent to it (MSE + LPIPS), then
     /// render them from new views, in new poses and shapes, and animated.
     Invert(InvertArgs),
+    /// Text-guided editing: move a seed's latent towards prompts with CLIP (StyleCLIP's
+    /// optimisation over several poses and views), one prompt after another.
+    Edit(EditArgs),
     /// Extract an avatar's surface (zero level set of d) as a coloured mesh.
     Mesh(MeshArgs),
     /// The paper's metrics of a checkpoint on a dataset (or of two image folders);
@@ -414,6 +417,39 @@ struct InvertArgs {
     out: PathBuf,
 }
 
+#[derive(clap::Args)]
+struct EditArgs {
+    #[command(flatten)]
+    model: ModelSource,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A prompt; several --text edit one after another.
+    #[arg(long = "text", required = true)]
+    texts: Vec<String>,
+    /// Your TorchScript export of OpenAI's CLIP (see the README: nobody ships the weights
+    /// as a package).
+    #[arg(long)]
+    clip: PathBuf,
+    /// The side CLIP's image encoder takes (224 for ViT-B/32 and ViT-B/16).
+    #[arg(long, default_value_t = 224)]
+    clip_size: usize,
+    /// CLIP's BPE vocabulary (default: the one `make clip-vocab` copies).
+    #[arg(long)]
+    vocabulary: Option<PathBuf>,
+    /// Adam steps per prompt.
+    #[arg(long, default_value_t = 100)]
+    steps: usize,
+    #[arg(long, default_value_t = 0.1)]
+    lr: f64,
+    /// Weight of the L2 leash to the seed's latent.
+    #[arg(long, default_value_t = 0.008)]
+    l2: f64,
+    #[arg(long, default_value_t = 0.7)]
+    truncation: f64,
+    #[arg(long)]
+    out: PathBuf,
+}
+
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum CameraPathArg {
     Fixed,
@@ -607,6 +643,42 @@ fn main() -> Result<()> {
                 report.seconds,
                 args.out.join("report.json").display()
             );
+            Ok(())
+        }
+        Command::Edit(args) => {
+            anyhow::ensure!(
+                args.truncation.is_finite(),
+                "--truncation must be a finite number"
+            );
+            let vocabulary = match args.vocabulary {
+                Some(path) => path,
+                None => apps::edit::default_vocabulary()?,
+            };
+            let model = args.model.load()?;
+            let report = apps::edit::run(
+                &model,
+                &apps::edit::EditRequest {
+                    seed: args.seed,
+                    prompts: args.texts,
+                    clip: args.clip,
+                    clip_size: args.clip_size,
+                    vocabulary,
+                    settings: apps::edit::EditSettings {
+                        steps: args.steps,
+                        learning_rate: args.lr,
+                        l2_weight: args.l2,
+                        truncation: args.truncation,
+                    },
+                    out: args.out,
+                },
+            )?;
+            for p in &report.prompts {
+                eprintln!(
+                    "`{}`: CLIP similarity {:.4} -> {:.4} (latent moved {:.3})",
+                    p.text, p.similarity_before, p.similarity_after, p.distance
+                );
+            }
+            eprintln!("wrote {}", report.grid.display());
             Ok(())
         }
         Command::Mesh(args) => {
