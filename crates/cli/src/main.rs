@@ -71,6 +71,9 @@ enum Command {
         /// Only render the default body (no training).
         #[arg(long)]
         body_only: bool,
+        /// A TorchScript CLIP for the report's text-edit section.
+        #[arg(long)]
+        clip: Option<PathBuf>,
     },
 }
 
@@ -849,6 +852,7 @@ fn main() -> Result<()> {
             images,
             resolution,
             body_only,
+            clip,
         } => {
             if body_only {
                 apps::demo::run_body_demo(&out, 6, 192)?;
@@ -861,6 +865,7 @@ fn main() -> Result<()> {
                 images,
                 resolution,
                 seed: 0,
+                clip,
             })?;
             let (b, a) = (&summary.before, &summary.after);
             eprintln!(

@@ -87,6 +87,8 @@ pub struct DemoOptions {
     pub images: usize,
     pub resolution: usize,
     pub seed: u64,
+    /// A TorchScript CLIP for the text-edit section (none: the section says how).
+    pub clip: Option<PathBuf>,
 }
 
 /// What the demo measured, for the caller to report.
@@ -184,6 +186,50 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
     steps.set_message("extracting a mesh");
     let mesh = super::mesh::extract(&model, 0, &super::mesh::MeshSpace::Posed(a_pose), 128, 0.7)?;
     avatargen_geometry::io::write_mesh(out.join("avatar.glb"), &mesh)?;
+    let canonical = super::mesh::extract(&model, 0, &super::mesh::MeshSpace::Canonical, 128, 0.7)?;
+    let walk = avatargen_body::BuiltinMotion::Walk.motion(25.0)?;
+    let rig = super::rig::rig_mesh(&model.context, &canonical, Some(&walk))?;
+    avatargen_geometry::io::gltf::write_rigged_glb(
+        out.join("avatar_rigged.glb"),
+        &canonical,
+        &rig,
+    )?;
+    steps.set_message("inverting a training image");
+    // LPIPS needs the converted VGG16 weights (`make demo` makes them).
+    let inversion = match crate::perceptual::default_vgg16_weights() {
+        Ok(lpips_weights) => Some(super::invert::run(
+            &model,
+            &super::invert::InvertRequest {
+                source: super::invert::PhotoSource::DatasetEntry {
+                    data: data.clone(),
+                    name: dataset.entry(0).name.clone(),
+                    image: None,
+                },
+                settings: super::invert::InversionSettings::default(),
+                lpips_weights,
+                out: out.join("inversion"),
+            },
+        )?),
+        Err(_) => None,
+    };
+    let edit = match &options.clip {
+        Some(clip) => Some(super::edit::run(
+            &model,
+            &super::edit::EditRequest {
+                seed: 0,
+                prompts: vec![
+                    "a person in a long red dress".into(),
+                    "a person in a blue jacket".into(),
+                ],
+                clip: clip.clone(),
+                clip_size: 224,
+                vocabulary: super::edit::default_vocabulary()?,
+                settings: super::edit::EditSettings::default(),
+                out: out.join("edit"),
+            },
+        )?),
+        None => None,
+    };
     steps.inc(1);
     steps.set_message("the default body and the report");
     run_body_demo(&out.join("body"), 6, 160)?;
@@ -200,6 +246,8 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
         after: &after,
         metrics: &run_dir.join(training::METRICS_FILE),
         animation_fps: animation.frames_per_second,
+        inversion: inversion.as_ref().map(|r| (r.psnr, r.lpips)),
+        edit: edit.as_ref(),
     })?;
     let index = out.join("index.html");
     write_atomic(&index, html.as_bytes())?;

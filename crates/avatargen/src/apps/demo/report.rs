@@ -17,6 +17,11 @@ pub struct DemoReport<'a> {
     pub metrics: &'a Path,
     /// Frames a second `animate` rendered the walk at.
     pub animation_fps: f64,
+    /// PSNR (dB) and LPIPS of the inversion of the first training image (none without
+    /// the VGG16 weights).
+    pub inversion: Option<(f64, f64)>,
+    /// The text edits, when the demo had a CLIP.
+    pub edit: Option<&'a crate::apps::edit::EditReport>,
 }
 
 /// `index.html` of the demo folder (its pictures at the paths the demo writes).
@@ -38,13 +43,30 @@ pub fn demo_html(report: &DemoReport) -> Result<String> {
 <h2>Re-posing</h2><img src=\"reposing.gif\" width=\"192\">\
 <h2>Animation</h2><p>Seed 0 driven by the built-in walk (<code>avatargen animate --motion walk --camera orbit</code>), rendered at {animation_fps:.1} frames a second from one synthesis of its tri-plane.</p><img src=\"animation/animation.gif\" width=\"192\"><img src=\"animation/frames.png\">\
 <h2>Disentanglement</h2><p>Twelve seeds under one pose and shape (appearance follows z):</p><img src=\"disentangle_seeds.png\"><p>One seed under the demo poses (the body follows p, the person stays):</p><img src=\"disentangle_poses.png\"><h2>Re-shaping</h2><p>Columns: β0 −2, 0, +2 then β2 −2, +2.</p><img src=\"avatar_shapes.png\">\
-<h2>Mesh</h2><p><a href=\"avatar.glb\">avatar.glb</a> (marching cubes of d, coloured by the colour branch).</p>\
+<h2>Mesh</h2><p><a href=\"avatar.glb\">avatar.glb</a> (marching cubes of d, coloured by the colour branch). <a href=\"avatar_rigged.glb\">avatar_rigged.glb</a>: the canonical avatar skinned to the 24-joint skeleton with the walk as its animation (<code>mesh --rigged --motion walk</code>; opens in Blender, Unity, three.js).</p>\
+<h2>Reconstruction from one image</h2>{inversion}\
+<h2>Text-guided editing</h2>{edit}\
 <h2>Training data</h2><img src=\"run/snapshot_latest.png\"><p>Latest snapshot (EMA generator, fixed seeds and labels).</p>\
 <h2>The default body</h2><img src=\"body/poses.png\"></body></html>\n",
         images = report.images,
         res = report.resolution,
         minutes = report.minutes,
         animation_fps = report.animation_fps,
+        inversion = match report.inversion {
+            Some((psnr, lpips)) => format!("<p>The first training image inverted (<code>avatargen invert</code>, 300 steps on w, MSE + LPIPS): PSNR {psnr:.2} dB, LPIPS {lpips:.4}. Photo, reconstruction, difference; then new views, poses and shapes of the recovered person, and the person walking.</p><img src=\"inversion/reconstruction.png\"><img src=\"inversion/views.png\"><img src=\"inversion/poses.png\"><img src=\"inversion/shapes.png\"><img src=\"inversion/animation/animation.gif\" width=\"192\">"),
+            None => "<p>Not run: LPIPS needs the VGG16 weights (<code>make weights</code>).</p>".to_string(),
+        },
+        edit = match report.edit {
+            Some(e) => format!(
+                "<p>Seed 0, then each prompt in turn (<code>avatargen edit</code>; rows: the seed, then each prompt; columns: two poses from two views). CLIP similarity: {}.</p><img src=\"edit/edits.png\">",
+                e.prompts
+                    .iter()
+                    .map(|p| format!("“{}” {:.3} → {:.3}", p.text, p.similarity_before, p.similarity_after))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            None => "<p>Not run: it needs a TorchScript CLIP (<code>avatargen demo --clip FILE</code>; see the README, \"Text-guided editing\").</p>".to_string(),
+        },
         iou = row("mask IoU", before.mask_iou, after.mask_iou),
         holes = row("holes in the body", before.hole_fraction, after.hole_fraction),
         colour = row("colour distance", before.colour_distance, after.colour_distance),
