@@ -10,7 +10,7 @@
 
 use crate::error::{BodyError, Result};
 use crate::npz::{Array, NpzFile};
-use crate::pose::{BodyPose, BODY_POSE_LEN};
+use crate::pose::{read_json_file, BodyPose, BODY_POSE_LEN};
 use crate::rotation::{axis_angle_to_matrix_f64, slerp};
 use crate::rotation::{axis_angle_to_quaternion, compose_axis_angles, quaternion_to_axis_angle};
 use crate::skeleton::NUM_JOINTS;
@@ -354,14 +354,7 @@ impl Motion {
     /// A JSON sequence: `{"fps": 30, "frames": [pose, …]}`, each pose a record with the
     /// fields of a pose file (`scale`, `transl`, `global_orient`, `body_pose`, `betas`).
     pub fn from_json_file(path: &Path) -> Result<Motion> {
-        let text = std::fs::read_to_string(path).map_err(|e| BodyError::File {
-            path: path.to_path_buf(),
-            message: format!("cannot read: {e}"),
-        })?;
-        let value: Value = serde_json::from_str(&text).map_err(|e| BodyError::File {
-            path: path.to_path_buf(),
-            message: format!("not valid JSON: {e}"),
-        })?;
+        let value = read_json_file(path)?;
         let expected = "expected {\"fps\": N, \"frames\": [pose, …]}";
         let object = value.as_object().ok_or_else(|| BodyError::File {
             path: path.to_path_buf(),

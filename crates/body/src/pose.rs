@@ -43,15 +43,7 @@ impl BodyPose {
     /// defaults to zero (scale 1); a field of the wrong length or a non-finite value is
     /// an error naming it. Nested arrays (e.g. body_pose as 23 x 3) are flattened.
     pub fn from_json_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| BodyError::File {
-            path: path.to_path_buf(),
-            message: format!("cannot read: {e}"),
-        })?;
-        let value: Value = serde_json::from_str(&text).map_err(|e| BodyError::File {
-            path: path.to_path_buf(),
-            message: format!("not valid JSON: {e}"),
-        })?;
-        Self::from_json(&value, path)
+        Self::from_json(&read_json_file(path)?, path)
     }
 
     /// As [`BodyPose::from_json_file`] for an already parsed value; `path` names the
@@ -189,6 +181,18 @@ impl BodyPose {
             [b[0], b[1], b[2]]
         }
     }
+}
+
+/// A JSON file parsed, or an error naming the file.
+pub fn read_json_file(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).map_err(|e| BodyError::File {
+        path: path.to_path_buf(),
+        message: format!("cannot read: {e}"),
+    })?;
+    serde_json::from_str(&text).map_err(|e| BodyError::File {
+        path: path.to_path_buf(),
+        message: format!("not valid JSON: {e}"),
+    })
 }
 
 fn flatten_numbers(v: &Value, out: &mut Vec<f32>) -> std::result::Result<(), String> {

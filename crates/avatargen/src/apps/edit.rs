@@ -124,16 +124,7 @@ pub fn edit_towards(
     let before = tch::no_grad(|| similarity(ws))?.double_value(&[]);
 
     // Only the latent moves.
-    let frozen: Vec<Tensor> = model
-        .vs
-        .trainable_variables()
-        .into_iter()
-        .filter(|t| t.requires_grad())
-        .collect();
-    for t in &frozen {
-        let _ = t.set_requires_grad(false);
-    }
-    let result = (|| -> Result<(Tensor, Vec<f64>)> {
+    let result = model.with_frozen_weights(|| -> Result<(Tensor, Vec<f64>)> {
         let vs = nn::VarStore::new(device);
         let w = vs.root().var_copy("ws", &ws.to_device(device));
         let mut adam = nn::Adam::default().build(&vs, settings.learning_rate)?;
@@ -154,10 +145,7 @@ pub fn edit_towards(
             }
         }
         Ok((tch::no_grad(|| w.copy()), losses))
-    })();
-    for t in &frozen {
-        let _ = t.set_requires_grad(true);
-    }
+    });
     let (edited, losses) = result?;
     let after = tch::no_grad(|| similarity(&edited))?.double_value(&[]);
     let distance = (&edited - origin.to_device(device))

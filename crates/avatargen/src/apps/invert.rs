@@ -179,16 +179,7 @@ pub fn invert(
     });
 
     // Only the latent is optimised: the generator's weights stay as they are.
-    let frozen: Vec<Tensor> = model
-        .vs
-        .trainable_variables()
-        .into_iter()
-        .filter(|t| t.requires_grad())
-        .collect();
-    for t in &frozen {
-        let _ = t.set_requires_grad(false);
-    }
-    let result = (|| -> Result<Inversion> {
+    model.with_frozen_weights(|| -> Result<Inversion> {
         let render = |ws: &Tensor| -> Result<Tensor> {
             let planes = g.triplane(ws, options.noise);
             let out = g.render_planes(
@@ -251,11 +242,7 @@ pub fn invert(
             image,
             losses,
         })
-    })();
-    for t in &frozen {
-        let _ = t.set_requires_grad(true);
-    }
-    result
+    })
 }
 
 /// The learning rate at `step` of `total`: StyleGAN's projector schedule, a short

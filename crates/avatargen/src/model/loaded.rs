@@ -81,6 +81,26 @@ impl LoadedGenerator {
         self.vs.device()
     }
 
+    /// Runs `f` with the generator's weights out of autograd, so that what `f` optimises
+    /// (a latent, in inversion and editing) is all that receives gradients; they are
+    /// trainable again afterwards, whatever `f` returned.
+    pub fn with_frozen_weights<T>(&self, f: impl FnOnce() -> T) -> T {
+        let frozen: Vec<tch::Tensor> = self
+            .vs
+            .trainable_variables()
+            .into_iter()
+            .filter(|t| t.requires_grad())
+            .collect();
+        for t in &frozen {
+            let _ = t.set_requires_grad(false);
+        }
+        let out = f();
+        for t in &frozen {
+            let _ = t.set_requires_grad(true);
+        }
+        out
+    }
+
     /// Renders latent `seed` with body `pose` from `render` cameras, conditioned on the
     /// `conditioning` camera, one image per render camera.
     pub fn render_seed(
