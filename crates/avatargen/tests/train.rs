@@ -153,6 +153,59 @@ fn resume_reproduces_the_continuous_run() {
 }
 
 #[test]
+fn a_second_run_refuses_to_start_over_a_trained_one_and_leaves_it_as_it_was() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let out = dir.path().join("run");
+    let options = |kimg: f64, minutes: Option<f64>| TrainOptions {
+        data: data.clone(),
+        out: out.clone(),
+        config: micro_config(),
+        kimg,
+        minutes,
+        resume: false,
+        seed: 5,
+        device: Device::Cpu,
+        progress: false,
+        evaluation: None,
+    };
+    run(&options(0.008, None)).unwrap();
+    let checkpoint = out.join("checkpoint.safetensors");
+    let before = std::fs::read(&checkpoint).unwrap();
+    for (kimg, minutes) in [
+        (0.008, None),
+        (0.0, None),
+        (f64::NAN, None),
+        (0.008, Some(-1.0)),
+    ] {
+        let err = run(&options(kimg, minutes))
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(
+            err.contains("--resume") || err.contains("--kimg") || err.contains("--minutes"),
+            "{err}"
+        );
+        assert_eq!(
+            std::fs::read(&checkpoint).unwrap(),
+            before,
+            "the checkpoint is untouched"
+        );
+    }
+    // --fresh moves the run aside, whole, and the folder is free again.
+    let aside = avatargen::training::move_run_aside(&out).unwrap().unwrap();
+    assert_eq!(aside.file_name().unwrap(), "run.old-1");
+    assert_eq!(
+        std::fs::read(aside.join("checkpoint.safetensors")).unwrap(),
+        before
+    );
+    assert!(!out.exists());
+    run(&options(0.004, None)).unwrap();
+    assert!(out.join("checkpoint.safetensors").is_file());
+}
+
+#[test]
 fn resume_refuses_a_checkpoint_without_readable_counters() {
     // Building trainers reseeds libtorch's generator: not while another test trains.
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());

@@ -120,8 +120,12 @@ struct TrainArgs {
     #[arg(long)]
     minutes: Option<f64>,
     /// Continue the run in --out from its checkpoint (same step, optimiser, EMA, streams).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "fresh")]
     resume: bool,
+    /// Start a new run in --out even though one is there: the old folder is moved aside
+    /// to OUT.old-N, never deleted.
+    #[arg(long)]
+    fresh: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Metrics at every snapshot, appended to metrics.jsonl (e.g. fd_vgg16,kid_vgg16;
@@ -537,6 +541,10 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Generate(args) => {
+            anyhow::ensure!(
+                args.truncation.is_finite(),
+                "--truncation must be a finite number"
+            );
             let model = args.model.load()?;
             let request = apps::generate::GenerateRequest {
                 seeds: apps::generate::parse_seeds(&args.seeds)?,
@@ -686,6 +694,10 @@ fn main() -> Result<()> {
         }
         Command::Mesh(args) => {
             let model = args.model.load()?;
+            anyhow::ensure!(
+                args.truncation.is_finite(),
+                "--truncation must be a finite number"
+            );
             if args.rigged {
                 let glb = args
                     .out
@@ -820,6 +832,15 @@ fn main() -> Result<()> {
         },
         Command::Data { command } => data::run(command),
         Command::Train(args) => {
+            if args.fresh {
+                if let Some(aside) = avatargen::training::move_run_aside(&args.out)? {
+                    eprintln!(
+                        "moved the run in {} to {}",
+                        args.out.display(),
+                        aside.display()
+                    );
+                }
+            }
             let options = avatargen::training::TrainOptions {
                 data: args.data,
                 out: args.out,

@@ -20,6 +20,7 @@ pub mod trainer;
 
 pub use phases::StepMetrics;
 pub use run::{
-    run, SnapshotEvaluation, TrainEvaluation, TrainOptions, CHECKPOINT_FILE, METRICS_FILE,
+    move_run_aside, run, SnapshotEvaluation, TrainEvaluation, TrainOptions, CHECKPOINT_FILE,
+    METRICS_FILE,
 };
 pub use trainer::Trainer;

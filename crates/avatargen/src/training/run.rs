@@ -13,7 +13,7 @@ use crate::evaluation::{EvaluationOptions, EvaluationReport, Metric, Networks};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 use tch::Device;
@@ -128,10 +128,47 @@ impl SnapshotEvaluator {
 }
 
 /// Runs `avatargen train`.
+/// Moves the run folder `out` aside to the first free `out.old-N`, so a new run can start
+/// there; returns where it went, or `None` when there was nothing to move.
+pub fn move_run_aside(out: &Path) -> Result<Option<PathBuf>> {
+    if !out.exists() {
+        return Ok(None);
+    }
+    let name = out
+        .file_name()
+        .with_context(|| format!("{}: not a folder name", out.display()))?
+        .to_string_lossy()
+        .into_owned();
+    let aside = (1..10_000)
+        .map(|n| out.with_file_name(format!("{name}.old-{n}")))
+        .find(|p| !p.exists())
+        .with_context(|| format!("no free name to move {} aside", out.display()))?;
+    std::fs::rename(out, &aside)
+        .with_context(|| format!("cannot move {} to {}", out.display(), aside.display()))?;
+    Ok(Some(aside))
+}
+
 pub fn run(options: &TrainOptions) -> Result<Trainer> {
+    anyhow::ensure!(
+        options.kimg.is_finite() && options.kimg > 0.0,
+        "--kimg {} must be a positive number of thousands of images",
+        options.kimg
+    );
+    if let Some(m) = options.minutes {
+        anyhow::ensure!(
+            m.is_finite() && m > 0.0,
+            "--minutes {m} must be a positive number"
+        );
+    }
+    let checkpoint_path = options.out.join(CHECKPOINT_FILE);
+    // A trained run is never replaced by starting over in its folder.
+    anyhow::ensure!(
+        options.resume || !checkpoint_path.exists(),
+        "{} already holds a run ({CHECKPOINT_FILE}): --resume continues it, --fresh moves it aside and starts a new one",
+        options.out.display()
+    );
     std::fs::create_dir_all(&options.out)
         .with_context(|| format!("cannot create {}", options.out.display()))?;
-    let checkpoint_path = options.out.join(CHECKPOINT_FILE);
     let dataset = Arc::new(Dataset::open(&options.data, &OpenOptions::default())?);
     let mut trainer = if options.resume {
         Trainer::resume(&checkpoint_path, options.device)?
