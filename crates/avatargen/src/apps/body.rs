@@ -73,11 +73,25 @@ pub struct BodyWritten {
     pub views: usize,
 }
 
-/// Whether `path` names a mesh file rather than a folder.
-fn is_mesh_file(path: &Path) -> bool {
-    matches!(
-        path.extension().and_then(|e| e.to_str()),
-        Some("obj" | "ply" | "glb")
+/// Whether `path` names a mesh file (`.obj`, `.ply`, `.glb`, any case) rather than a
+/// folder; any other extension is refused unless that folder already exists, so that
+/// `--out body.stl` is an error and not a folder named `body.stl`.
+fn is_mesh_file(path: &Path) -> Result<bool> {
+    let Some(extension) = path.extension().and_then(|e| e.to_str()) else {
+        return Ok(false);
+    };
+    if ["obj", "ply", "glb"]
+        .iter()
+        .any(|m| extension.eq_ignore_ascii_case(m))
+    {
+        return Ok(true);
+    }
+    if path.is_dir() {
+        return Ok(false);
+    }
+    bail!(
+        "--out {}: `.{extension}` is not a mesh format avatargen writes (.obj, .ply or .glb); a folder for the renders takes a name without an extension",
+        path.display()
     )
 }
 
@@ -96,9 +110,10 @@ pub fn run(request: &BodyRequest) -> Result<BodyWritten> {
     if let Some(spec) = &request.phenotype {
         pose.betas = phenotype_betas(&model, &Phenotype::parse(spec)?)?;
     }
-    let mesh = posed_mesh(&model, &pose)?;
     let out = &request.out;
-    if is_mesh_file(out) {
+    let to_mesh_file = is_mesh_file(out)?;
+    let mesh = posed_mesh(&model, &pose)?;
+    if to_mesh_file {
         avatargen_geometry::io::write_mesh(out, &mesh)
             .with_context(|| format!("cannot write {}", out.display()))?;
         return Ok(BodyWritten {
@@ -126,4 +141,25 @@ pub fn run(request: &BodyRequest) -> Result<BodyWritten> {
         out: out.clone(),
         views: views.len(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn out_is_a_mesh_file_a_folder_or_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(is_mesh_file(&dir.path().join("body.GLB")).unwrap());
+        assert!(is_mesh_file(&dir.path().join("b.obj")).unwrap());
+        assert!(!is_mesh_file(&dir.path().join("renders")).unwrap());
+        let e = is_mesh_file(&dir.path().join("body.stl"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("body.stl") && e.contains(".glb"), "{e}");
+        // An existing folder with a dot in its name is still a folder.
+        let dotted = dir.path().join("run.v2");
+        std::fs::create_dir(&dotted).unwrap();
+        assert!(!is_mesh_file(&dotted).unwrap());
+    }
 }
