@@ -400,6 +400,25 @@ fn to_tensor(path: &Path, key: &str, array: &Array) -> Result<Tensor> {
 }
 
 fn read_faces(path: &Path, array: &Array, num_vertices: usize) -> Result<Vec<[u32; 3]>> {
+    // An integer type too narrow for the vertex count has wrapped indices that may still
+    // look valid: refuse it by its type.
+    let largest = match array.dtype.as_str() {
+        "i1" => Some(i8::MAX as usize),
+        "u1" => Some(u8::MAX as usize),
+        "i2" => Some(i16::MAX as usize),
+        "u2" => Some(u16::MAX as usize),
+        _ => None,
+    };
+    if let Some(largest) = largest.filter(|&l| num_vertices - 1 > l) {
+        return Err(BodyError::field(
+            path,
+            "f",
+            format!(
+                "stored as {}, which holds indices up to {largest}, but there are {num_vertices} vertices (save the faces as int32 or int64)",
+                array.dtype
+            ),
+        ));
+    }
     let mut faces = Vec::with_capacity(array.shape[0]);
     for (t, tri) in array.data.chunks_exact(3).enumerate() {
         let mut face = [0u32; 3];
@@ -414,6 +433,13 @@ fn read_faces(path: &Path, array: &Array, num_vertices: usize) -> Result<Vec<[u3
                 ));
             }
             face[k] = v as u32;
+        }
+        if face[0] == face[1] || face[1] == face[2] || face[0] == face[2] {
+            return Err(BodyError::field(
+                path,
+                "f",
+                format!("triangle {t} repeats a vertex ({face:?}): a degenerate triangle"),
+            ));
         }
         faces.push(face);
     }

@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 pub struct Array {
     pub shape: Vec<usize>,
     pub data: Vec<f64>,
+    /// The stored element type without byte order (`f8`, `i4`, `u1`, …).
+    pub dtype: String,
 }
 
 /// An opened `.npz` file that remembers its path for error messages.
@@ -121,6 +123,12 @@ fn read_array<R: Read>(npy: NpyFile<R>) -> std::result::Result<Array, String> {
             .into_iter()
             .map(f64::from)
             .collect(),
+        "i1" => npy
+            .into_vec::<i8>()
+            .map_err(io)?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
         "u1" | "b1" => npy
             .into_vec::<u8>()
             .map_err(io)?
@@ -141,7 +149,11 @@ fn read_array<R: Read>(npy: NpyFile<R>) -> std::result::Result<Array, String> {
         Order::C => data,
         Order::Fortran => fortran_to_c(&data, &shape),
     };
-    Ok(Array { shape, data })
+    Ok(Array {
+        shape,
+        data,
+        dtype: type_str[1..].to_string(),
+    })
 }
 
 /// Reorders column-major data into row-major for the same shape.

@@ -28,6 +28,8 @@ pub struct ModelArrays {
     pub overrides: Vec<(String, Vec<u64>, Vec<f64>)>,
     /// Keys left out, for malformed-file tests.
     pub omit: Vec<String>,
+    /// The integer type the faces `f` are written in: `i64` (default), `i8` or `u8`.
+    pub face_type: &'static str,
 }
 
 /// A random model: vertices in a body-sized box, 1–3 joints per vertex, a regressor with
@@ -69,6 +71,7 @@ pub fn random_model(
         weights,
         overrides: vec![],
         omit: vec![],
+        face_type: "i64",
     }
 }
 
@@ -176,6 +179,7 @@ pub fn symmetric_model(seed: u64, half_vertices: usize, num_betas: usize) -> Mod
         weights,
         overrides: vec![],
         omit: vec![],
+        face_type: "i64",
     }
 }
 
@@ -221,7 +225,14 @@ pub fn write_model_npz(path: &Path, arrays: &ModelArrays) -> std::io::Result<()>
     entries.retain(|(n, _, _)| !arrays.omit.contains(n));
     let mut npz = npyz::npz::NpzWriter::create(path)?;
     for (name, shape, data) in entries {
-        if name == "f" || name == "kintree_table" {
+        if name == "f" && arrays.face_type == "i8" {
+            let ints: Vec<i8> = data.iter().map(|&x| x as i8).collect();
+            write_array(&mut npz, &name, &shape, ints)?;
+        } else if name == "f" && arrays.face_type == "u8" {
+            // As numpy's astype(uint8): indices past 255 wrap.
+            let ints: Vec<u8> = data.iter().map(|&x| (x as i64 & 0xff) as u8).collect();
+            write_array(&mut npz, &name, &shape, ints)?;
+        } else if name == "f" || name == "kintree_table" {
             let ints: Vec<i64> = data.iter().map(|&x| x as i64).collect();
             write_array(&mut npz, &name, &shape, ints)?;
         } else {

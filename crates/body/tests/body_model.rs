@@ -503,6 +503,39 @@ fn malformed_models_name_file_and_key() {
             .push(("shapedirs".into(), vec![20, 3], vec![0.0; 60]))
     });
     assert!(msg.contains("`shapedirs`"), "{msg}");
+    let msg = case(&|a| {
+        let mut f: Vec<f64> = a.faces.iter().map(|&i| i as f64).collect();
+        f[4] = f[3];
+        a.overrides.push(("f".into(), vec![18, 3], f));
+    });
+    assert!(
+        msg.contains("`f`") && msg.contains("triangle 1 repeats"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn faces_in_any_integer_type_load_and_wrapped_ones_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = random_model(15, 20, 3, false);
+    let reference = BodyModel::load(&write(dir.path(), "i64.npz", &good)).unwrap();
+    for face_type in ["i8", "u8"] {
+        let mut a = good.clone();
+        a.face_type = face_type;
+        let model = BodyModel::load(&write(dir.path(), &format!("{face_type}.npz"), &a)).unwrap();
+        assert_eq!(model.faces, reference.faces, "{face_type}");
+    }
+    // 300 vertices written as uint8 wrap past 255 into repeated or wrong indices.
+    let mut big = random_model(16, 300, 3, false);
+    big.face_type = "u8";
+    let message = match BodyModel::load(&write(dir.path(), "wrapped.npz", &big)) {
+        Ok(_) => panic!("wrapped faces loaded"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        message.contains("wrapped.npz") && message.contains("`f`") && message.contains("u1"),
+        "{message}"
+    );
 }
 
 #[test]
