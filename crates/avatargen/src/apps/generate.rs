@@ -21,6 +21,11 @@ pub struct GenerateRequest {
     pub out: PathBuf,
 }
 
+/// The most seeds, views and GIF frames one `generate` renders.
+pub const MAX_SEEDS: usize = 10_000;
+pub const MAX_VIEWS: usize = 64;
+pub const MAX_GIF_FRAMES: usize = 360;
+
 /// Parses `0-7`, `3`, or `1,4,9` (and mixes such as `0-3,10`).
 pub fn parse_seeds(spec: &str) -> Result<Vec<u64>> {
     let mut seeds = Vec::new();
@@ -33,13 +38,22 @@ pub fn parse_seeds(spec: &str) -> Result<Vec<u64>> {
         match part.split_once('-') {
             Some((a, b)) => {
                 let (a, b) = (parse(a)?, parse(b)?);
-                anyhow::ensure!(a <= b && b - a < 100_000, "--seeds: bad range `{part}`");
+                anyhow::ensure!(a <= b, "--seeds: bad range `{part}`");
+                anyhow::ensure!(
+                    b - a < MAX_SEEDS as u64,
+                    "--seeds: `{part}` is more than the {MAX_SEEDS} seeds one call renders"
+                );
                 seeds.extend(a..=b);
             }
             None => seeds.push(parse(part)?),
         }
     }
     anyhow::ensure!(!seeds.is_empty(), "--seeds: no seeds in `{spec}`");
+    anyhow::ensure!(
+        seeds.len() <= MAX_SEEDS,
+        "--seeds: {} seeds, more than the {MAX_SEEDS} one call renders",
+        seeds.len()
+    );
     Ok(seeds)
 }
 
@@ -63,6 +77,21 @@ pub fn render_views(
 
 /// Writes `grid.png` (and the turntable GIFs) into `request.out`; returns the grid's path.
 pub fn run(model: &LoadedGenerator, request: &GenerateRequest) -> Result<PathBuf> {
+    anyhow::ensure!(
+        (1..=MAX_VIEWS).contains(&request.views),
+        "--views {} is outside 1..={MAX_VIEWS}",
+        request.views
+    );
+    anyhow::ensure!(
+        request.gif_frames <= MAX_GIF_FRAMES,
+        "--gif-frames {} is more than {MAX_GIF_FRAMES}",
+        request.gif_frames
+    );
+    anyhow::ensure!(
+        request.seeds.len() <= MAX_SEEDS,
+        "{} seeds, more than the {MAX_SEEDS} one call renders",
+        request.seeds.len()
+    );
     std::fs::create_dir_all(&request.out)
         .with_context(|| format!("cannot create {}", request.out.display()))?;
     let views = request.views.max(1);
@@ -115,5 +144,7 @@ mod tests {
         assert_eq!(parse_seeds("1,4-5").unwrap(), vec![1, 4, 5]);
         assert!(parse_seeds("3-1").is_err());
         assert!(parse_seeds("x").is_err());
+        assert!(parse_seeds("0-99999").is_err());
+        assert_eq!(parse_seeds("0-9999").unwrap().len(), MAX_SEEDS);
     }
 }

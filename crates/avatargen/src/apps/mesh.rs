@@ -22,6 +22,11 @@ pub enum MeshSpace {
     Canonical,
 }
 
+/// Grid points per side a mesh may be extracted at: 1024³ points already take about
+/// 13 GB for their positions and distances.
+pub const MIN_RESOLUTION: usize = 8;
+pub const MAX_RESOLUTION: usize = 1024;
+
 /// Points evaluated per network call.
 const CHUNK: usize = 65_536;
 
@@ -35,6 +40,10 @@ pub fn extract(
     resolution: usize,
     truncation: f64,
 ) -> Result<TriMesh> {
+    anyhow::ensure!(
+        (MIN_RESOLUTION..=MAX_RESOLUTION).contains(&resolution),
+        "--resolution {resolution} is outside {MIN_RESOLUTION}..={MAX_RESOLUTION} (grid points per side; memory grows with its cube)"
+    );
     let cfg = &model.config().generator;
     let device = model.device();
     // The latent is conditioned on a frontal camera, the view the avatar is made for.

@@ -39,6 +39,11 @@ pub fn bench_training(
     steps: usize,
     device: Device,
 ) -> Result<TrainingBench> {
+    anyhow::ensure!(
+        (1..=1024).contains(&batch_size),
+        "--batch {batch_size} is outside 1..=1024"
+    );
+    anyhow::ensure!(steps >= 1, "--steps must be at least 1");
     let mut config = config.clone();
     config.train.batch_size = batch_size;
     let mut trainer = Trainer::new(&config, 0, device)?;
