@@ -757,3 +757,44 @@ fn the_background_colour_is_measured_on_the_borders() {
         assert!((c - (236.0 / 127.5 - 1.0)).abs() < 1e-6, "{rgb:?}");
     }
 }
+
+#[test]
+fn entries_stay_inside_the_dataset_and_are_regular_files() {
+    let outside = tempfile::tempdir().unwrap();
+    let secret = outside.path().join("secret.png");
+    write_png(&secret, &RgbImage::filled(16, 16, [1, 2, 3])).unwrap();
+    // A symlink out of the dataset is refused, naming the entry, not followed.
+    let d = tempfile::tempdir().unwrap();
+    tiny_dataset(d.path(), 4, 16);
+    let e = "img/002.png";
+    std::fs::remove_file(d.path().join(e)).unwrap();
+    std::os::unix::fs::symlink(&secret, d.path().join(e)).unwrap();
+    expect_bad(
+        d.path(),
+        e,
+        4,
+        |p| matches!(p, Problem::UnreadableImage(m) if m.contains("outside the dataset")),
+    );
+    // A symlink to another image inside it is fine.
+    std::fs::remove_file(d.path().join(e)).unwrap();
+    std::os::unix::fs::symlink(d.path().join("img/001.png"), d.path().join(e)).unwrap();
+    assert_eq!(
+        Dataset::open(d.path(), &OpenOptions::default())
+            .unwrap()
+            .len(),
+        4
+    );
+    // A FIFO is refused at once instead of blocking the read.
+    std::fs::remove_file(d.path().join(e)).unwrap();
+    let status = std::process::Command::new("mkfifo")
+        .arg(d.path().join(e))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    expect_bad(
+        d.path(),
+        e,
+        4,
+        |p| matches!(p, Problem::UnreadableImage(m) if m.contains("not a regular file")),
+    );
+}

@@ -81,7 +81,11 @@ impl Source {
     /// A reader for one thread (a zip reader holds its own file handle).
     pub fn reader(&self) -> Result<SourceReader, DataError> {
         Ok(match self {
-            Source::Folder(p) => SourceReader::Folder(p.clone()),
+            // Canonical, so that every entry can be checked to resolve inside it.
+            Source::Folder(p) => SourceReader::Folder(
+                std::fs::canonicalize(p)
+                    .map_err(|e| DataError::file(p, format!("cannot resolve: {e}")))?,
+            ),
             Source::Zip { path, prefix } => SourceReader::Zip {
                 archive: Box::new(open_zip(path)?),
                 prefix: prefix.clone(),
@@ -100,6 +104,9 @@ fn open_zip(path: &Path) -> Result<zip::ZipArchive<BufReader<File>>, DataError> 
     })
 }
 
+/// The largest image file a dataset may hold (a 4096² 16-bit PNG fits well within it).
+pub const MAX_IMAGE_BYTES: u64 = 256 << 20;
+
 /// Reads files of a [`Source`] by their relative name.
 pub enum SourceReader {
     Folder(PathBuf),
@@ -117,11 +124,33 @@ impl SourceReader {
         match self {
             SourceReader::Folder(root) => {
                 let path = root.join(name);
-                match std::fs::read(&path) {
-                    Ok(bytes) => Ok(Some(bytes)),
-                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-                    Err(e) => Err(format!("cannot read {}: {e}", path.display())),
+                // A symlink may point anywhere and a FIFO would block: only regular
+                // files that resolve inside the dataset are read.
+                let resolved = match std::fs::canonicalize(&path) {
+                    Ok(p) => p,
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+                    Err(e) => return Err(format!("cannot resolve {}: {e}", path.display())),
+                };
+                if !resolved.starts_with(root.as_path()) {
+                    return Err(format!(
+                        "{name} resolves to {}, outside the dataset",
+                        resolved.display()
+                    ));
                 }
+                let meta = std::fs::metadata(&resolved)
+                    .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+                if !meta.is_file() {
+                    return Err(format!("{name} is not a regular file"));
+                }
+                if meta.len() > MAX_IMAGE_BYTES {
+                    return Err(format!(
+                        "{name} is {} bytes, more than the {MAX_IMAGE_BYTES} an image may have",
+                        meta.len()
+                    ));
+                }
+                std::fs::read(&resolved)
+                    .map(Some)
+                    .map_err(|e| format!("cannot read {}: {e}", path.display()))
             }
             SourceReader::Zip { archive, prefix } => {
                 let full = format!("{prefix}{name}");
@@ -130,9 +159,24 @@ impl SourceReader {
                     Err(zip::result::ZipError::FileNotFound) => return Ok(None),
                     Err(e) => return Err(format!("cannot read {full} from the zip: {e}")),
                 };
+                // The declared size is the archive's claim, not a fact: capped before
+                // reserving, and the read itself is bounded.
+                if file.size() > MAX_IMAGE_BYTES {
+                    return Err(format!(
+                        "{full} in the zip claims {} bytes, more than the {MAX_IMAGE_BYTES} an image may have",
+                        file.size()
+                    ));
+                }
                 let mut bytes = Vec::with_capacity(file.size() as usize);
-                file.read_to_end(&mut bytes)
+                (&mut file)
+                    .take(MAX_IMAGE_BYTES + 1)
+                    .read_to_end(&mut bytes)
                     .map_err(|e| format!("cannot read {full} from the zip: {e}"))?;
+                if bytes.len() as u64 > MAX_IMAGE_BYTES {
+                    return Err(format!(
+                        "{full} in the zip is larger than {MAX_IMAGE_BYTES} bytes"
+                    ));
+                }
                 Ok(Some(bytes))
             }
         }
