@@ -206,6 +206,43 @@ fn a_second_run_refuses_to_start_over_a_trained_one_and_leaves_it_as_it_was() {
 }
 
 #[test]
+fn resume_after_a_crash_leaves_one_row_per_step_and_no_temporaries() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let out = dir.path().join("run");
+    let options = |steps: usize, resume: bool| TrainOptions {
+        data: data.clone(),
+        out: out.clone(),
+        config: micro_config(),
+        kimg: steps as f64 * 4.0 / 1000.0,
+        minutes: None,
+        resume,
+        seed: 5,
+        device: Device::Cpu,
+        progress: false,
+        evaluation: None,
+    };
+    run(&options(3, false)).unwrap();
+    // What a kill leaves: rows of steps past the checkpoint, a torn line, a temporary.
+    let log = out.join("metrics.jsonl");
+    let mut text = std::fs::read_to_string(&log).unwrap();
+    text.push_str("{\"step\":4,\"kimg\":0.016}\n{\"step\":5,\"kimg\":0.02}\n{\"step\":6,\"ki");
+    std::fs::write(&log, text).unwrap();
+    let temporary = out.join(".checkpoint.safetensors.tmp4242");
+    std::fs::write(&temporary, vec![0u8; 1000]).unwrap();
+    run(&options(6, true)).unwrap();
+    assert!(!temporary.exists(), "the stale temporary is removed");
+    let rows = read_metrics(&out);
+    let steps: Vec<u64> = rows.iter().filter_map(|r| r["step"].as_u64()).collect();
+    assert_eq!(steps, vec![1, 2, 3, 4, 5, 6]);
+    assert!(
+        rows.iter().all(|r| r["generator"].is_number()),
+        "the fake rows are gone"
+    );
+}
+
+#[test]
 fn resume_refuses_a_checkpoint_without_readable_counters() {
     // Building trainers reseeds libtorch's generator: not while another test trains.
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());

@@ -20,7 +20,7 @@ pub mod trainer;
 
 pub use phases::StepMetrics;
 pub use run::{
-    move_run_aside, run, SnapshotEvaluation, TrainEvaluation, TrainOptions, CHECKPOINT_FILE,
-    METRICS_FILE,
+    move_run_aside, remove_stale_temporaries, run, tidy_log_for_resume, SnapshotEvaluation,
+    TrainEvaluation, TrainOptions, CHECKPOINT_FILE, METRICS_FILE,
 };
 pub use trainer::Trainer;

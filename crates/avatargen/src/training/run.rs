@@ -148,6 +148,73 @@ pub fn move_run_aside(out: &Path) -> Result<Option<PathBuf>> {
     Ok(Some(aside))
 }
 
+/// Removes what killed writers left in a run folder: `.NAME.tmpPID` temporaries (a run
+/// folder has one writer, so any there now is from a process that died); returns how
+/// many.
+pub fn remove_stale_temporaries(out: &Path) -> Result<usize> {
+    let mut removed = 0;
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(0);
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let stale = name.starts_with('.')
+            && name
+                .rsplit_once(".tmp")
+                .is_some_and(|(_, pid)| !pid.is_empty() && pid.chars().all(|c| c.is_ascii_digit()));
+        if stale && entry.file_type().is_ok_and(|t| t.is_file()) {
+            std::fs::remove_file(entry.path())
+                .with_context(|| format!("cannot remove {}", entry.path().display()))?;
+            removed += 1;
+        }
+    }
+    if removed > 0 {
+        tracing::info!(
+            "removed {removed} temporary file(s) a killed run left in {}",
+            out.display()
+        );
+    }
+    Ok(removed)
+}
+
+/// Rewrites the metrics log of a run resumed at `step` (`images_seen` images) so that it
+/// holds what that checkpoint had seen, once: rows of later steps (written after the
+/// checkpoint by a run that was then killed), evaluations past it, and a torn last line
+/// go. Returns how many lines were dropped.
+pub fn tidy_log_for_resume(path: &Path, step: u64, images_seen: u64) -> Result<usize> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(0);
+    };
+    let mut kept = String::with_capacity(text.len());
+    let mut dropped = 0;
+    let mut seen_steps = std::collections::HashSet::new();
+    for line in text.lines() {
+        let keep = serde_json::from_str::<serde_json::Value>(line)
+            .ok()
+            .is_some_and(|row| match row.get("step").and_then(|s| s.as_u64()) {
+                Some(s) => s <= step && seen_steps.insert(s),
+                None => row
+                    .get("kimg")
+                    .and_then(|k| k.as_f64())
+                    .is_some_and(|k| k * 1000.0 <= images_seen as f64 + 0.5),
+            });
+        if keep {
+            kept.push_str(line);
+            kept.push('\n');
+        } else {
+            dropped += 1;
+        }
+    }
+    if dropped > 0 {
+        crate::io::atomic::write_atomic(path, kept.as_bytes())?;
+        tracing::info!(
+            "dropped {dropped} line(s) of {} past the checkpoint",
+            path.display()
+        );
+    }
+    Ok(dropped)
+}
+
 pub fn run(options: &TrainOptions) -> Result<Trainer> {
     anyhow::ensure!(
         options.kimg.is_finite() && options.kimg > 0.0,
@@ -202,10 +269,20 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         "train {bar:30} {pos}/{len} img {msg} [{elapsed}<{eta}]",
     )?);
     bar.set_position(trainer.images_seen.min(target_images));
+    remove_stale_temporaries(&options.out)?;
+    let metrics_path = options.out.join(METRICS_FILE);
+    if options.resume {
+        tidy_log_for_resume(&metrics_path, trainer.step, trainer.images_seen)?;
+    } else if metrics_path.exists() {
+        // The log of a run that never wrote a checkpoint: kept beside, not appended to.
+        let old = options.out.join(format!("{METRICS_FILE}.old"));
+        std::fs::rename(&metrics_path, &old)
+            .with_context(|| format!("cannot move {} aside", metrics_path.display()))?;
+    }
     let mut metrics_file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(options.out.join(METRICS_FILE))
+        .open(&metrics_path)
         .with_context(|| format!("cannot open {}", options.out.join(METRICS_FILE).display()))?;
     let started = Instant::now();
     // Time spent evaluating snapshots, which the --minutes budget leaves out.
