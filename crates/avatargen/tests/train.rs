@@ -231,6 +231,27 @@ fn resume_after_a_crash_leaves_one_row_per_step_and_no_temporaries() {
     std::fs::write(&log, text).unwrap();
     let temporary = out.join(".checkpoint.safetensors.tmp4242");
     std::fs::write(&temporary, vec![0u8; 1000]).unwrap();
+    // Resuming on other data is refused (and changes nothing).
+    let other = dir.path().join("other");
+    synthesize(&SynthOptions {
+        out: other.clone(),
+        count: 16,
+        resolution: 32,
+        seed: 2,
+        ..SynthOptions::default()
+    })
+    .unwrap();
+    let err = run(&TrainOptions {
+        data: other,
+        ..options(6, true)
+    })
+    .err()
+    .expect("other data refused")
+    .to_string();
+    assert!(
+        err.contains("not the dataset this run was trained on"),
+        "{err}"
+    );
     run(&options(6, true)).unwrap();
     assert!(!temporary.exists(), "the stale temporary is removed");
     let rows = read_metrics(&out);

@@ -110,9 +110,10 @@ struct TrainArgs {
     /// Run folder: checkpoint.safetensors, metrics.jsonl, snapshot PNGs.
     #[arg(long)]
     out: PathBuf,
-    /// `tiny`, `paper` or a config JSON.
-    #[arg(long, default_value = "tiny")]
-    config: String,
+    /// `tiny` (the default), `paper` or a config JSON. With --resume the run's own config
+    /// is used; naming a different one is an error.
+    #[arg(long)]
+    config: Option<String>,
     /// Thousands of real images to train on.
     #[arg(long)]
     kimg: f64,
@@ -841,10 +842,27 @@ fn main() -> Result<()> {
                     );
                 }
             }
+            let config = Config::named(args.config.as_deref().unwrap_or("tiny"))?;
+            if let (true, Some(name)) = (args.resume, &args.config) {
+                let path = args.out.join(avatargen::training::CHECKPOINT_FILE);
+                let saved = avatargen::training::checkpoint::read_metadata(&path)?;
+                let saved: Config = saved
+                    .get(avatargen::training::checkpoint::CONFIG_KEY)
+                    .and_then(|text| serde_json::from_str(text).ok())
+                    .with_context(|| format!("{}: no readable config", path.display()))?;
+                let mut given = config.clone();
+                // Measured from the data when the run started, not chosen.
+                given.generator.background_rgb = saved.generator.background_rgb;
+                anyhow::ensure!(
+                    given == saved,
+                    "--config {name} is not the config of the run in {} (resume without --config to continue it as it was)",
+                    args.out.display()
+                );
+            }
             let options = avatargen::training::TrainOptions {
                 data: args.data,
                 out: args.out,
-                config: Config::named(&args.config)?,
+                config,
                 kimg: args.kimg,
                 minutes: args.minutes,
                 resume: args.resume,

@@ -177,6 +177,20 @@ impl Dataset {
         &self.entries[index]
     }
 
+    /// Digest (hex) of the entries' names and labels in order: cheap (no image is
+    /// read), and what tells one dataset from another for resuming a run.
+    pub fn labels_digest(&self) -> String {
+        let mut hasher = blake3::Hasher::new();
+        for entry in &self.entries {
+            hasher.update(entry.name.as_bytes());
+            hasher.update(&[0]);
+            for v in entry.label.to_floats() {
+                hasher.update(&v.to_le_bytes());
+            }
+        }
+        hasher.finalize().to_hex().to_string()
+    }
+
     /// Side of the (square) images in pixels.
     pub fn resolution(&self) -> usize {
         self.resolution

@@ -246,6 +246,16 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         }
         Trainer::new(&config, options.seed, options.device)?
     };
+    let labels = dataset.labels_digest();
+    if let Some(saved) = &trainer.data_labels {
+        anyhow::ensure!(
+            *saved == labels,
+            "{}: --data {} is not the dataset this run was trained on (its names and labels differ); resume with the run's own data, or start a new run",
+            checkpoint_path.display(),
+            options.data.display()
+        );
+    }
+    trainer.data_labels = Some(labels);
     let config = trainer.config.clone();
     let loader_options = LoaderOptions {
         batch_size: config.train.batch_size,

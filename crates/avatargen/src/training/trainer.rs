@@ -52,6 +52,10 @@ pub struct Trainer {
     pub step: u64,
     pub images_seen: u64,
     pub seed: u64,
+    /// [`crate::data::Dataset::labels_digest`] of the data the run trains on, saved in
+    /// its checkpoints so that a resume on other data is refused (absent in checkpoints
+    /// written before it was).
+    pub data_labels: Option<String>,
 }
 
 impl Trainer {
@@ -80,6 +84,7 @@ impl Trainer {
             step: 0,
             images_seen: 0,
             seed,
+            data_labels: None,
         })
     }
 
@@ -118,7 +123,10 @@ impl Trainer {
                 ),
                 ("seed", self.seed.to_string()),
                 ("data", data.display().to_string()),
-            ],
+            ]
+            .into_iter()
+            .chain(self.data_labels.iter().map(|d| ("data_labels", d.clone())))
+            .collect::<Vec<_>>(),
         )?;
         checkpoint::save(path, &tensors, &metadata)
     }
@@ -172,6 +180,7 @@ impl Trainer {
         trainer.step = number("step")?;
         trainer.images_seen = number("images_seen")?;
         (trainer.adam_g.step, trainer.adam_d.step) = adam_steps;
+        trainer.data_labels = file.metadata.get("data_labels").cloned();
         Ok(trainer)
     }
 }
