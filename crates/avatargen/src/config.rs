@@ -371,6 +371,11 @@ impl Config {
         // Without it the seeds collapse to one appearance within 2 kimg at this size
         // (issue 17; docs/evaluation.md, "The cause and the fix").
         c.loss.appearance_diversity = 2.0;
+        // At the paper's weight 1 the body SDF prior lets the surface leave the body
+        // within 2 kimg at this size (12% of the body's pixels see-through); 10 holds it
+        // (0.6%) and keeps more of the seeds' variety (issue 17; docs/evaluation.md, "The
+        // holes").
+        c.loss.prior = 10.0;
         c
     }
 
