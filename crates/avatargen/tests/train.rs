@@ -58,6 +58,22 @@ fn read_metrics(run: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// A micro-config run of `steps` steps (4 images each) on `data` into `out`.
+fn micro_run(data: &Path, out: &Path, steps: usize, resume: bool) -> TrainOptions {
+    TrainOptions {
+        data: data.to_path_buf(),
+        out: out.to_path_buf(),
+        config: micro_config(),
+        kimg: steps as f64 * 4.0 / 1000.0,
+        minutes: None,
+        resume,
+        seed: 5,
+        device: Device::Cpu,
+        progress: false,
+        evaluation: None,
+    }
+}
+
 #[test]
 fn twenty_steps_stay_finite_and_the_discriminator_learns() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
@@ -117,18 +133,7 @@ fn resume_reproduces_the_continuous_run() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
-    let options = |out: &Path, steps: usize, resume: bool| TrainOptions {
-        data: data.clone(),
-        out: out.to_path_buf(),
-        config: micro_config(),
-        kimg: steps as f64 * 4.0 / 1000.0,
-        minutes: None,
-        resume,
-        seed: 5,
-        device: Device::Cpu,
-        progress: false,
-        evaluation: None,
-    };
+    let options = |out: &Path, steps: usize, resume: bool| micro_run(&data, out, steps, resume);
     let continuous = dir.path().join("continuous");
     run(&options(&continuous, 6, false)).unwrap();
     let split = dir.path().join("split");
@@ -159,16 +164,9 @@ fn a_second_run_refuses_to_start_over_a_trained_one_and_leaves_it_as_it_was() {
     let data = dataset(dir.path());
     let out = dir.path().join("run");
     let options = |kimg: f64, minutes: Option<f64>| TrainOptions {
-        data: data.clone(),
-        out: out.clone(),
-        config: micro_config(),
         kimg,
         minutes,
-        resume: false,
-        seed: 5,
-        device: Device::Cpu,
-        progress: false,
-        evaluation: None,
+        ..micro_run(&data, &out, 0, false)
     };
     run(&options(0.008, None)).unwrap();
     let checkpoint = out.join("checkpoint.safetensors");
@@ -211,18 +209,7 @@ fn resume_after_a_crash_leaves_one_row_per_step_and_no_temporaries() {
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
     let out = dir.path().join("run");
-    let options = |steps: usize, resume: bool| TrainOptions {
-        data: data.clone(),
-        out: out.clone(),
-        config: micro_config(),
-        kimg: steps as f64 * 4.0 / 1000.0,
-        minutes: None,
-        resume,
-        seed: 5,
-        device: Device::Cpu,
-        progress: false,
-        evaluation: None,
-    };
+    let options = |steps: usize, resume: bool| micro_run(&data, &out, steps, resume);
     run(&options(3, false)).unwrap();
     // What a kill leaves: rows of steps past the checkpoint, a torn line, a temporary.
     let log = out.join("metrics.jsonl");
