@@ -605,6 +605,21 @@ fn pose_files_default_missing_fields_and_name_bad_ones() {
     std::fs::write(&path, r#"{"transl": [0, "a", 0]}"#).unwrap();
     let e = BodyPose::from_json_file(&path).unwrap_err().to_string();
     assert!(e.contains("`transl`"), "{e}");
+    for (text, field) in [
+        (r#"{"scale": 0}"#, "`scale`"),
+        (r#"{"transl": [0, 1e9, 0]}"#, "`transl`"),
+        (r#"{"global_orient": [0, 1e6, 0]}"#, "`global_orient`"),
+        (r#"{"betas": [1e30]}"#, "`betas`"),
+    ] {
+        std::fs::write(&path, text).unwrap();
+        let e = BodyPose::from_json_file(&path).unwrap_err().to_string();
+        assert!(e.contains("pose.json") && e.contains(field), "{text}: {e}");
+    }
+    let mut huge = vec![0.0f32; 69];
+    huge[3 * 4] = 1e8;
+    std::fs::write(&path, serde_json::json!({ "body_pose": huge }).to_string()).unwrap();
+    let e = BodyPose::from_json_file(&path).unwrap_err().to_string();
+    assert!(e.contains("`body_pose`") && e.contains("joint 5"), "{e}");
     std::fs::write(&path, r#"{"trans": [0, 0, 0]}"#).unwrap();
     let e = BodyPose::from_json_file(&path).unwrap_err().to_string();
     assert!(e.contains("`trans`") && e.contains("unknown"), "{e}");
