@@ -262,7 +262,7 @@ fn the_rig_skins_the_canonical_body_into_the_body_models_own_poses() {
     let model = LoadedGenerator::random_init(&small_config(), 0, Device::Cpu).unwrap();
     let mesh = canonical_body_mesh(&model);
     let rigged = rig::rig_mesh(&model.context, &mesh, None).unwrap();
-    let rest = rig::rest_joints(&model.context);
+    let rest = rig::rest_joints(&model.context.model);
     // In the bind pose (the Da-pose) nothing moves.
     let bound = rig::skin(&rigged, &rest, &mesh.positions, &avatargen_body::da_pose());
     let still = bound
@@ -444,7 +444,7 @@ fn three_js_in_chromium_plays_the_rigged_glb_as_our_renderer_poses_it() {
         ("/view.html".into(), tools.join("view.html")),
         ("/avatar.glb".into(), glb.clone()),
     ]);
-    let rest = rig::rest_joints(&model.context);
+    let rest = rig::rest_joints(&model.context.model);
     let size = 96;
     for (frame, yaw) in [(3usize, 0.4f32), (8, 2.0)] {
         let pose = &motion.frames[frame];
@@ -573,8 +573,8 @@ fn the_edit_loop_raises_clip_similarity_on_a_leash() {
     let tokenizer =
         avatargen::text::ClipTokenizer::load(&edit::default_vocabulary().unwrap()).unwrap();
     let model = LoadedGenerator::random_init(&small_config(), 5, Device::Cpu).unwrap();
-    let (_, cameras) = edit::edit_views(&model).unwrap();
-    let origin = animate::seed_ws(&model, 2, &cameras[0], 0.7);
+    let views = edit::edit_views(&model).unwrap();
+    let origin = animate::seed_ws(&model, 2, &views.cameras[0], 0.7);
     let run = |l2: f64| {
         let settings = edit::EditSettings {
             steps: 25,
@@ -586,6 +586,7 @@ fn the_edit_loop_raises_clip_similarity_on_a_leash() {
             &model,
             &clip,
             &tokenizer,
+            &views,
             &origin,
             &origin,
             "a long red dress",

@@ -5,8 +5,9 @@
 //! translations blended linearly and joint rotations by slerp.
 //!
 //! Invariants: every frame's rotations and translations are finite and of sane size
-//! (checked at load, naming the file, field and frame), a motion has at least one frame
-//! and a positive frame rate, and resampling never asks for more than [`MAX_FRAMES`].
+//! ([`BodyPose::check_ranges`], at load, naming the file, field and frame), a motion has
+//! at least one frame and a positive frame rate, and resampling never asks for more than
+//! [`MAX_FRAMES`].
 
 use crate::error::{BodyError, Result};
 use crate::npz::{Array, NpzFile};
@@ -22,10 +23,6 @@ use std::path::Path;
 pub const MAX_FRAMES: usize = 18_000;
 /// Frame rates a motion may have.
 pub const FPS_RANGE: (f64, f64) = (0.1, 1000.0);
-/// Largest joint rotation accepted (radians); anything larger is a unit or layout error.
-const MAX_ANGLE: f64 = 8.0 * PI;
-/// Largest root translation accepted (metres).
-const MAX_TRANSLATION: f64 = 1000.0;
 
 /// A body label per frame, `fps` frames a second.
 #[derive(Debug, Clone, PartialEq)]
@@ -242,7 +239,8 @@ impl Motion {
         check_fps(fps, "the frame rate")
             .map_err(|e| BodyError::field(path, fps_key, e.to_string()))?;
 
-        let (rotations, per_frame) = if npz.has("poses") {
+        let has_poses = npz.has("poses");
+        let (rotations, per_frame) = if has_poses {
             let poses = npz.read("poses")?;
             let width = matrix_width(&poses, path, "poses")?;
             let joints = match width {
@@ -323,27 +321,26 @@ impl Motion {
         let apply = |v: [f64; 3]| [0, 1, 2].map(|i| (0..3).map(|k| q[i][k] * v[k]).sum::<f64>());
         let mut frames = Vec::with_capacity(per_frame);
         for f in 0..per_frame {
+            // Checked as the file holds it (pose records' ranges), then turned Y up.
             let mut pose = BodyPose::default();
             for j in 0..NUM_JOINTS {
-                let r = rotations[f * NUM_JOINTS + j];
-                check_rotation(r, path, f, j)?;
-                let r = if j == 0 {
-                    compose_axis_angles(q_axis_angle, r)
-                } else {
-                    r
-                };
-                set(&mut pose, j, r);
+                set(&mut pose, j, rotations[f * NUM_JOINTS + j]);
             }
             let t = [trans[3 * f], trans[3 * f + 1], trans[3 * f + 2]];
-            if t.iter()
-                .any(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION)
-            {
-                return Err(BodyError::field(
-                    path,
-                    "trans",
-                    format!("frame {f}: {t:?} is not a translation within ±{MAX_TRANSLATION} m"),
-                ));
-            }
+            pose.transl = t.map(|v| v as f32);
+            pose.check_ranges().map_err(|(field, message)| {
+                let key = match field.as_str() {
+                    "transl" => "trans",
+                    _ if has_poses => "poses",
+                    _ => "root_orient / pose_body",
+                };
+                BodyError::field(path, key, format!("frame {f}: {message}"))
+            })?;
+            set(
+                &mut pose,
+                0,
+                compose_axis_angles(q_axis_angle, rotations[f * NUM_JOINTS]),
+            );
             let moved = apply([0, 1, 2].map(|k| rest_pelvis[k] + t[k]));
             pose.transl = [0, 1, 2].map(|k| (moved[k] - rest_pelvis[k]) as f32);
             frames.push(pose);
@@ -391,11 +388,8 @@ impl Motion {
             .iter()
             .enumerate()
             .map(|(i, v)| {
-                let pose = BodyPose::from_json(v, path).map_err(|e| frame_error(path, i, e))?;
-                for j in 0..NUM_JOINTS {
-                    check_rotation(pose.joint(j).map(f64::from), path, i, j)?;
-                }
-                Ok(pose)
+                // Pose records are range-checked as they are read.
+                BodyPose::from_json(v, path).map_err(|e| frame_error(path, i, e))
             })
             .collect::<Result<_>>()?;
         Ok(Motion { fps, frames })
@@ -439,23 +433,6 @@ fn matrix_width(array: &Array, path: &Path, name: &str) -> Result<usize> {
             format!("shape {other:?}; expected frames × values"),
         )),
     }
-}
-
-fn check_rotation(r: [f64; 3], path: &Path, frame: usize, joint: usize) -> Result<()> {
-    let angle = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-    if !(angle.is_finite() && angle <= MAX_ANGLE) {
-        let field = if joint == 0 {
-            "global_orient".to_string()
-        } else {
-            format!("joint {joint}")
-        };
-        return Err(BodyError::field(
-            path,
-            field,
-            format!("frame {frame}: rotation {r:?} is not an axis-angle within {MAX_ANGLE:.1} rad"),
-        ));
-    }
-    Ok(())
 }
 
 fn frame_error(path: &Path, index: usize, error: BodyError) -> BodyError {

@@ -106,19 +106,24 @@ impl BodyPose {
     /// infinities downstream: scale in (0, 100], translations within ±1000 m, joint
     /// rotations within 8π, shape coefficients within ±100. The error names the field.
     pub fn check_ranges(&self) -> std::result::Result<(), (String, String)> {
+        // NaN and infinities fail every check.
         if !(self.scale > 0.0 && self.scale <= 100.0) {
             return Err((
                 "scale".into(),
                 format!("{} is outside (0, 100]", self.scale),
             ));
         }
-        if let Some(t) = self.transl.iter().find(|t| t.abs() > 1000.0) {
+        if let Some(t) = self
+            .transl
+            .iter()
+            .find(|t| !t.is_finite() || t.abs() > 1000.0)
+        {
             return Err(("transl".into(), format!("{t} m is outside ±1000 m")));
         }
         for joint in 0..crate::skeleton::NUM_JOINTS {
             let a = self.joint(joint);
             let angle = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-            if angle > 8.0 * std::f32::consts::PI {
+            if !angle.is_finite() || angle > 8.0 * std::f32::consts::PI {
                 let name = if joint == 0 {
                     "global_orient"
                 } else {
@@ -133,7 +138,11 @@ impl BodyPose {
                 ));
             }
         }
-        if let Some(b) = self.betas.iter().find(|b| b.abs() > 100.0) {
+        if let Some(b) = self
+            .betas
+            .iter()
+            .find(|b| !b.is_finite() || b.abs() > 100.0)
+        {
             return Err(("betas".into(), format!("{b} is outside ±100")));
         }
         Ok(())

@@ -9,7 +9,7 @@ use super::cameras::{
 use crate::io::images::{grid, images_from_tensor, write_gif, write_png, RgbImage};
 use crate::model::{latent, GenerateOptions, LoadedGenerator};
 use anyhow::{bail, ensure, Context, Result};
-use avatargen_body::{BodyModel, BodyParams, BodyPose, BuiltinMotion, Motion};
+use avatargen_body::{BodyModel, BodyPose, BuiltinMotion, Motion};
 use avatargen_geometry::camera::Camera;
 use avatargen_geometry::vec3;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -81,20 +81,9 @@ pub fn resolve_motion(spec: &str, body_model: &BodyModel, fps: f64) -> Result<Mo
         path.is_file(),
         "--motion: `{spec}` is neither a built-in motion (walk, turn, wave) nor a file"
     );
-    let motion = Motion::load(path, rest_pelvis(body_model)?)?;
+    // AMASS turns its frames about the pelvis of the body they will drive.
+    let motion = Motion::load(path, super::rig::rest_joints(body_model)[0])?;
     Ok(motion.resampled(fps)?)
-}
-
-/// The pelvis of `body_model` in its rest pose with zero shape.
-pub fn rest_pelvis(body_model: &BodyModel) -> Result<[f64; 3]> {
-    let params = BodyParams::from_poses(
-        &[BodyPose::default()],
-        body_model.num_betas(),
-        body_model.device(),
-        tch::Kind::Float,
-    );
-    let joints = tch::no_grad(|| body_model.forward(&params).rest_joints);
-    Ok([0, 1, 2].map(|k| joints.double_value(&[0, 0, k])))
 }
 
 /// A camera per frame that keeps the body of every frame in view.

@@ -80,10 +80,7 @@ fn is_mesh_file(path: &Path) -> Result<bool> {
     let Some(extension) = path.extension().and_then(|e| e.to_str()) else {
         return Ok(false);
     };
-    if ["obj", "ply", "glb"]
-        .iter()
-        .any(|m| extension.eq_ignore_ascii_case(m))
-    {
+    if avatargen_geometry::io::MeshFormat::from_path(path).is_ok() {
         return Ok(true);
     }
     if path.is_dir() {

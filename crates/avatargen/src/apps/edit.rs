@@ -40,9 +40,14 @@ impl Default for EditSettings {
     }
 }
 
-/// The poses and cameras every step renders: the A-pose and the walk, each from the
-/// front and from a three-quarter view.
-pub fn edit_views(model: &LoadedGenerator) -> Result<(Vec<BodyPose>, Vec<Camera>)> {
+/// The poses and cameras every step renders, one camera per pose.
+pub struct EditViews {
+    pub poses: Vec<BodyPose>,
+    pub cameras: Vec<Camera>,
+}
+
+/// The A-pose and the walk, each from the front and from a three-quarter view.
+pub fn edit_views(model: &LoadedGenerator) -> Result<EditViews> {
     let mut poses = Vec::new();
     let mut cameras = Vec::new();
     for name in ["a_pose", "walk"] {
@@ -56,7 +61,7 @@ pub fn edit_views(model: &LoadedGenerator) -> Result<(Vec<BodyPose>, Vec<Camera>
             )?);
         }
     }
-    Ok((poses, cameras))
+    Ok(EditViews { poses, cameras })
 }
 
 /// One prompt's edit.
@@ -77,6 +82,7 @@ pub fn edit_towards(
     model: &LoadedGenerator,
     clip: &Clip,
     tokenizer: &ClipTokenizer,
+    views: &EditViews,
     ws: &Tensor,
     origin: &Tensor,
     text: &str,
@@ -99,12 +105,11 @@ pub fn edit_towards(
     let g = &model.generator;
     let tokens = Tensor::from_slice(&tokenizer.encode_padded(text)?).view([1, -1]);
     let target = tch::no_grad(|| clip.encode_text(&tokens))?.detach();
-    let (poses, cameras) = edit_views(model)?;
-    let n = poses.len() as i64;
-    let bodies: Vec<f32> = poses.iter().flat_map(BodyPose::to_vector).collect();
+    let n = views.poses.len() as i64;
+    let bodies: Vec<f32> = views.poses.iter().flat_map(BodyPose::to_vector).collect();
     let bodies = Tensor::from_slice(&bodies).view([n, -1]).to_device(device);
-    let views: Vec<f32> = cameras.iter().flat_map(Camera::to_label).collect();
-    let views = Tensor::from_slice(&views).view([n, -1]).to_device(device);
+    let cameras: Vec<f32> = views.cameras.iter().flat_map(Camera::to_label).collect();
+    let cameras = Tensor::from_slice(&cameras).view([n, -1]).to_device(device);
     let options = GenerateOptions::inference(model.config(), 1.0);
     let similarity = |w: &Tensor| -> Result<Tensor> {
         let planes = g.triplane(w, options.noise);
@@ -113,7 +118,7 @@ pub fn edit_towards(
             w.expand([n, -1, -1], false),
             planes.expand([n, -1, -1, -1, -1], false),
             &bodies,
-            &views,
+            &cameras,
             &options,
         )?;
         let e = clip.encode_image(&out.image)?;
@@ -194,10 +199,14 @@ pub fn run(model: &LoadedGenerator, request: &EditRequest) -> Result<EditReport>
     let clip = Clip::load(&request.clip, request.clip_size, model.device())?;
     std::fs::create_dir_all(&request.out)
         .with_context(|| format!("cannot create {}", request.out.display()))?;
-    let (poses, cameras) = edit_views(model)?;
-    let front = &cameras[0];
-    let origin = seed_ws(model, request.seed, front, request.settings.truncation);
-    let mut rows = render_ws(model, &origin, &poses, &cameras, 4, None)?;
+    let views = edit_views(model)?;
+    let origin = seed_ws(
+        model,
+        request.seed,
+        &views.cameras[0],
+        request.settings.truncation,
+    );
+    let mut rows = render_ws(model, &origin, &views.poses, &views.cameras, 4, None)?;
     let bar = ProgressBar::new((request.prompts.len() * request.settings.steps) as u64).with_style(
         ProgressStyle::with_template("edit {bar:40} {pos}/{len} steps [{elapsed}<{eta}] {msg}")?,
     );
@@ -209,19 +218,30 @@ pub fn run(model: &LoadedGenerator, request: &EditRequest) -> Result<EditReport>
             model,
             &clip,
             &tokenizer,
+            &views,
             &ws,
             &origin,
             prompt,
             &request.settings,
             Some(&bar),
         )?;
-        rows.extend(render_ws(model, &edited, &poses, &cameras, 4, None)?);
+        rows.extend(render_ws(
+            model,
+            &edited,
+            &views.poses,
+            &views.cameras,
+            4,
+            None,
+        )?);
         ws = edited;
         results.push(result);
     }
     bar.finish_and_clear();
     let grid_path = request.out.join("edits.png");
-    write_png(&grid_path, &grid(&rows, poses.len(), 2, [255, 255, 255])?)?;
+    write_png(
+        &grid_path,
+        &grid(&rows, views.poses.len(), 2, [255, 255, 255])?,
+    )?;
     let series: Vec<Series> = results
         .iter()
         .map(|r| Series {

@@ -14,7 +14,7 @@ use anyhow::{ensure, Result};
 use avatargen_body::rotation::{axis_angle_to_matrix_f64, axis_angle_to_quaternion};
 use avatargen_body::skeleton::{JOINT_NAMES, NUM_JOINTS, PARENTS};
 use avatargen_body::tensors::tensor_to_points;
-use avatargen_body::{da_pose, BodyParams, BodyPose, Motion};
+use avatargen_body::{da_pose, BodyModel, BodyParams, BodyPose, Motion};
 use avatargen_geometry::io::gltf::{Rig, RigAnimation};
 use avatargen_geometry::kdtree::KdTree;
 use avatargen_geometry::TriMesh;
@@ -48,8 +48,7 @@ fn gltf_quaternion(axis_angle: [f32; 3]) -> [f32; 4] {
 }
 
 /// The rest joints (24, 3) of the zero-shape body, in metres.
-pub fn rest_joints(context: &BodyContext) -> Vec<[f64; 3]> {
-    let model = &context.model;
+pub fn rest_joints(model: &BodyModel) -> Vec<[f64; 3]> {
     let params = BodyParams::from_poses(
         &[BodyPose::default()],
         model.num_betas(),
@@ -85,7 +84,7 @@ pub fn world_transforms(rest: &[[f64; 3]], pose: &BodyPose) -> Vec<(Mat3, [f64; 
 /// Binds `mesh` (in canonical space, metres) to the skeleton, with `motion` as the
 /// animation track when given (the root follows its translation; scale is not animated).
 pub fn rig_mesh(context: &BodyContext, mesh: &TriMesh, motion: Option<&Motion>) -> Result<Rig> {
-    let rest = rest_joints(context);
+    let rest = rest_joints(&context.model);
     let bind = da_pose();
     let bind_world = world_transforms(&rest, &bind);
     let inverse_bind_matrices = bind_world
