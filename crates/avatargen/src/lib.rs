@@ -21,6 +21,7 @@ pub mod discriminator;
 pub mod evaluation;
 pub mod io;
 pub mod keypoints;
+pub mod labelling;
 pub mod model;
 pub mod perceptual;
 pub mod rendering;

@@ -53,6 +53,52 @@ pub fn axis_angle_to_matrix_f64(a: [f64; 3]) -> [[f64; 3]; 3] {
     ]
 }
 
+/// The axis-angle of a rotation matrix, angle in [0, π], through its quaternion
+/// (Shepperd's choice of the largest diagonal term keeps it accurate near π, where the
+/// matrix's antisymmetric part vanishes).
+pub fn matrix_to_axis_angle_f64(m: [[f64; 3]; 3]) -> [f64; 3] {
+    let trace = m[0][0] + m[1][1] + m[2][2];
+    let q = if trace >= m[0][0].max(m[1][1]).max(m[2][2]) {
+        let w = 0.5 * (1.0 + trace).max(0.0).sqrt();
+        let k = 0.25 / w;
+        [
+            w,
+            (m[2][1] - m[1][2]) * k,
+            (m[0][2] - m[2][0]) * k,
+            (m[1][0] - m[0][1]) * k,
+        ]
+    } else if m[0][0] >= m[1][1] && m[0][0] >= m[2][2] {
+        let x = 0.5 * (1.0 + m[0][0] - m[1][1] - m[2][2]).max(0.0).sqrt();
+        let k = 0.25 / x;
+        [
+            (m[2][1] - m[1][2]) * k,
+            x,
+            (m[0][1] + m[1][0]) * k,
+            (m[0][2] + m[2][0]) * k,
+        ]
+    } else if m[1][1] >= m[2][2] {
+        let y = 0.5 * (1.0 - m[0][0] + m[1][1] - m[2][2]).max(0.0).sqrt();
+        let k = 0.25 / y;
+        [
+            (m[0][2] - m[2][0]) * k,
+            (m[0][1] + m[1][0]) * k,
+            y,
+            (m[1][2] + m[2][1]) * k,
+        ]
+    } else {
+        let z = 0.5 * (1.0 - m[0][0] - m[1][1] + m[2][2]).max(0.0).sqrt();
+        let k = 0.25 / z;
+        [
+            (m[1][0] - m[0][1]) * k,
+            (m[0][2] + m[2][0]) * k,
+            (m[1][2] + m[2][1]) * k,
+            z,
+        ]
+    };
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    quaternion_to_axis_angle([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
+}
+
 /// A unit quaternion (w, x, y, z) in f64: how motions compose and interpolate joint
 /// rotations (axis-angles do neither directly).
 pub type Quaternion = [f64; 4];
@@ -234,5 +280,35 @@ mod tests {
         // Identical ends stay put (the 0/0 branch).
         let same = slerp(a, a, 0.3);
         assert_close3(quaternion_to_matrix(same), quaternion_to_matrix(a), 1e-12);
+    }
+
+    #[test]
+    fn matrix_to_axis_angle_inverts_rodrigues_everywhere_including_near_pi() {
+        let axes = [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.3, -0.5, 0.81],
+            [-0.6, 0.1, -0.2],
+        ];
+        for axis in axes {
+            let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]) as f64;
+            let n = n.sqrt();
+            for angle in [0.0, 1e-7, 0.4, 1.9, PI - 1e-6, PI] {
+                let a = [
+                    axis[0] / n * angle,
+                    axis[1] / n * angle,
+                    axis[2] / n * angle,
+                ];
+                let back = matrix_to_axis_angle_f64(axis_angle_to_matrix_f64(a));
+                // Compare rotations, not vectors: at π the axis's sign is free.
+                assert_close3(
+                    axis_angle_to_matrix_f64(back),
+                    axis_angle_to_matrix_f64(a),
+                    1e-9,
+                );
+                let got = (back[0] * back[0] + back[1] * back[1] + back[2] * back[2]).sqrt();
+                assert!((got - angle).abs() < 1e-6, "angle {angle}: {got}");
+            }
+        }
     }
 }

@@ -1,0 +1,9 @@
+//! Labelling people's own photos (`avatargen data label`) and importing the outputs of
+//! photo estimators they already run (`avatargen data import`): every path ends in a
+//! dataset folder the loader reads, with camera and body labels in the project's
+//! convention (`docs/architecture.md`).
+//!
+//! - [`camera_space`]: a body in a camera's own frame, as estimators give it, to a label
+//!   and back; how a crop changes the intrinsics.
+
+pub mod camera_space;
