@@ -4,6 +4,8 @@
 //! convention (`docs/architecture.md`).
 //!
 //! - [`camera_space`]: a body in a camera's own frame, as estimators give it, to a label
-//!   and back; how a crop changes the intrinsics.
+//!   and back; how a crop changes the intrinsics;
+//! - [`fit`]: the SMPLify-style body and camera fit to BlazePose's joints and mask.
 
 pub mod camera_space;
+pub mod fit;

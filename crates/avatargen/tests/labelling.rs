@@ -1,0 +1,169 @@
+//! Labelling photos: the body and camera fit against bodies whose labels are known.
+
+use avatargen::data::synth::pose_sampler::sample_pose;
+use avatargen::keypoints::SMPL_FROM_BLAZEPOSE;
+use avatargen::labelling::camera_space::{CameraSpaceBody, PixelCamera};
+use avatargen::labelling::fit::{fit_bodies, squared_distance_transform, FitOptions, FitTargets};
+use avatargen_body::rotation::axis_angle_to_matrix_f64;
+use avatargen_body::skeleton::NUM_JOINTS;
+use avatargen_body::tensors::tensor_to_vec_f32;
+use avatargen_body::{BodyModel, BodyParams, BodyPose};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Device, Kind};
+
+fn model() -> BodyModel {
+    BodyModel::load_named("default").unwrap()
+}
+
+/// Camera-space joints (24 × 3) of a camera-space body.
+fn camera_joints(model: &BodyModel, body: &CameraSpaceBody) -> Vec<[f64; 3]> {
+    let pose = BodyPose {
+        scale: body.scale as f32,
+        transl: body.transl.map(|v| v as f32),
+        global_orient: body.global_orient.map(|v| v as f32),
+        body_pose: body.body_pose.clone(),
+        betas: body.betas.clone(),
+    };
+    let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
+    let joints = tensor_to_vec_f32(&model.forward(&params).joints);
+    joints
+        .chunks(3)
+        .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+        .collect()
+}
+
+/// A person of the synthetic data's pose distribution seen from `yaw`, 3–4 m away,
+/// through a 20° camera on a 256² image.
+fn person(seed: u64, yaw_degrees: f64) -> CameraSpaceBody {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let betas = vec![0.5, -0.3, 0.2, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let (pose, _) = sample_pose(&mut rng, &betas);
+    // Upright facing the camera is a half turn about x; then turned by the yaw.
+    let facing = axis_angle_to_matrix_f64([std::f64::consts::PI, 0.0, 0.0]);
+    let turn = axis_angle_to_matrix_f64([0.0, yaw_degrees.to_radians(), 0.0]);
+    let r: [[f64; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|k| (0..3).map(|l| facing[i][l] * turn[l][k]).sum())
+    });
+    let focal = 128.0 / (10f64.to_radians()).tan();
+    CameraSpaceBody {
+        global_orient: avatargen_body::rotation::matrix_to_axis_angle_f64(r),
+        body_pose: pose.body_pose,
+        betas: pose.betas,
+        transl: [0.05, 0.1, 3.3 + 0.1 * (seed % 5) as f64],
+        scale: 1.0,
+        camera: PixelCamera {
+            fx: focal,
+            fy: focal,
+            cx: 128.0,
+            cy: 128.0,
+            width: 256,
+            height: 256,
+        },
+    }
+}
+
+/// Exact targets: the true joints projected, and their camera-space positions.
+fn exact_targets(model: &BodyModel, body: &CameraSpaceBody) -> FitTargets {
+    let joints = camera_joints(model, body);
+    let mut joints_2d = [[0.0f32; 2]; NUM_JOINTS];
+    let mut joints_3d = [[0.0f32; 3]; NUM_JOINTS];
+    let mut weights = [0.0f32; NUM_JOINTS];
+    for entry in SMPL_FROM_BLAZEPOSE {
+        let j = entry.smpl_joint;
+        let p = body.camera.project(joints[j]);
+        joints_2d[j] = [p[0] as f32, p[1] as f32];
+        joints_3d[j] = joints[j].map(|v| v as f32);
+        weights[j] = 1.0;
+    }
+    let ys: Vec<f32> = joints_2d.iter().map(|p| p[1]).collect();
+    let size_px =
+        ys.iter().cloned().fold(f32::MIN, f32::max) - ys.iter().cloned().fold(f32::MAX, f32::min);
+    FitTargets {
+        joints_2d,
+        weights_2d: weights,
+        joints_3d,
+        weights_3d: weights,
+        size_px,
+        mask: None,
+        camera: body.camera,
+    }
+}
+
+/// Mean distance between two sets of joints, each about its own pelvis.
+fn mpjpe(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    let d: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(p, q)| {
+            (0..3)
+                .map(|c| ((p[c] - a[0][c]) - (q[c] - b[0][c])).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum();
+    d / a.len() as f64
+}
+
+/// Angle of R_a⁻¹ R_b, degrees.
+fn rotation_angle(a: [f64; 3], b: [f64; 3]) -> f64 {
+    let (ra, rb) = (axis_angle_to_matrix_f64(a), axis_angle_to_matrix_f64(b));
+    let trace: f64 = (0..3)
+        .map(|i| (0..3).map(|k| ra[k][i] * rb[k][i]).sum::<f64>())
+        .sum();
+    ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+#[test]
+fn the_fit_recovers_pose_and_camera_from_exact_joints() {
+    let model = model();
+    let people: Vec<CameraSpaceBody> = [(1, 0.0), (2, 35.0), (3, -70.0), (4, 160.0)]
+        .iter()
+        .map(|&(s, yaw)| person(s, yaw))
+        .collect();
+    let targets: Vec<FitTargets> = people.iter().map(|p| exact_targets(&model, p)).collect();
+    let fits = fit_bodies(&model, &targets, &FitOptions::default(), |_, _| {}).unwrap();
+    for (i, (fit, truth)) in fits.iter().zip(&people).enumerate() {
+        let error = mpjpe(
+            &camera_joints(&model, &fit.body),
+            &camera_joints(&model, truth),
+        );
+        let angle = rotation_angle(fit.body.global_orient, truth.global_orient);
+        let depth = (fit.body.transl[2] - truth.transl[2]).abs();
+        println!(
+            "person {i}: reprojection {:.2} px, MPJPE {:.1} mm, root {:.1}°, depth {:.3} m",
+            fit.reprojection_px,
+            error * 1000.0,
+            angle,
+            depth
+        );
+        assert!(
+            fit.reprojection_px < 2.0,
+            "person {i}: {} px",
+            fit.reprojection_px
+        );
+        assert!(error < 0.04, "person {i}: MPJPE {error} m");
+        assert!(angle < 10.0, "person {i}: root off by {angle}°");
+    }
+}
+
+#[test]
+fn the_distance_transform_matches_brute_force() {
+    let (w, h) = (13, 9);
+    let inside: Vec<bool> = (0..w * h)
+        .map(|k| {
+            let (x, y) = ((k % w) as i64, (k / w) as i64);
+            (x - 4).pow(2) + (y - 3).pow(2) <= 4 || (x == 11 && y == 7)
+        })
+        .collect();
+    let fast = squared_distance_transform(&inside, w, h);
+    for (k, &value) in fast.iter().enumerate() {
+        let (x, y) = ((k % w) as i64, (k / w) as i64);
+        let brute = (0..w * h)
+            .filter(|&q| inside[q])
+            .map(|q| ((q % w) as i64 - x).pow(2) + ((q / w) as i64 - y).pow(2))
+            .min()
+            .unwrap() as f32;
+        assert_eq!(value, brute, "cell ({x}, {y})");
+    }
+}
