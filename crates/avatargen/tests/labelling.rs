@@ -167,3 +167,204 @@ fn the_distance_transform_matches_brute_force() {
         assert_eq!(value, brute, "cell ({x}, {y})");
     }
 }
+
+mod pipeline {
+    use super::*;
+    use avatargen::data::labels::read_dataset_json;
+    use avatargen::data::synth::{synthesize, SynthOptions};
+    use avatargen::data::{check_dataset, CheckOptions};
+    use avatargen::io::images::{read_png, RgbImage};
+    use avatargen::keypoints::blazepose::{Landmark, Landmarks, BODY_LANDMARKS};
+    use avatargen::keypoints::joint_map::LandmarkSource;
+    use avatargen::labelling::align::ImageMask;
+    use avatargen::labelling::camera_space::camera_space_from_label;
+    use avatargen::labelling::label::{label_photos, FindPerson, LabelOptions, Observation};
+    use avatargen_geometry::raster::silhouette;
+    use std::collections::HashMap;
+    use std::path::{Path, PathBuf};
+
+    /// A person finder that knows the synthetic labels: the landmarks the fit maps are the
+    /// true joints, visible, and the mask is the renderer's.
+    struct KnownPeople(HashMap<Vec<u8>, Observation>);
+
+    impl FindPerson for KnownPeople {
+        fn observe(&self, photo: &RgbImage) -> anyhow::Result<Option<Observation>> {
+            Ok(self.0.get(&photo.data).cloned())
+        }
+    }
+
+    fn known_people(model: &BodyModel, dir: &Path) -> KnownPeople {
+        let mut map = HashMap::new();
+        for (name, label) in read_dataset_json(&dir.join("dataset.json")).unwrap() {
+            let photo = read_png(&dir.join(&name)).unwrap();
+            let pelvis = {
+                let zero = tch::Tensor::from_slice(&label.body.betas).view([1, -1]);
+                let shaped = model.shaped_vertices(&zero);
+                let j = tensor_to_vec_f32(&model.rest_joints(&zero, &shaped));
+                [j[0] as f64, j[1] as f64, j[2] as f64]
+            };
+            let body = camera_space_from_label(&label, pelvis, photo.width, photo.height);
+            let joints = camera_joints(model, &body);
+            let mut points = [Landmark::default(); BODY_LANDMARKS];
+            let mut world = [[0.0f32; 3]; BODY_LANDMARKS];
+            for entry in SMPL_FROM_BLAZEPOSE {
+                let p = body.camera.project(joints[entry.smpl_joint]);
+                let ids = match entry.source {
+                    LandmarkSource::One(a) => vec![a],
+                    LandmarkSource::Midpoint(a, b) => vec![a, b],
+                };
+                for i in ids {
+                    points[i] = Landmark {
+                        x: p[0] as f32,
+                        y: p[1] as f32,
+                        visibility: 1.0,
+                        presence: 1.0,
+                    };
+                    world[i] = joints[entry.smpl_joint].map(|v| v as f32);
+                }
+            }
+            let mask_path = dir.join(name.replace("images/", "masks/"));
+            let mask = read_png(&mask_path).unwrap();
+            let data = mask
+                .data
+                .iter()
+                .step_by(3)
+                .map(|&v| v as f32 / 255.0)
+                .collect();
+            map.insert(
+                photo.data.clone(),
+                Observation {
+                    landmarks: Landmarks {
+                        points,
+                        pose_score: 1.0,
+                    },
+                    world,
+                    mask: Some(ImageMask {
+                        width: mask.width,
+                        height: mask.height,
+                        data,
+                    }),
+                },
+            );
+        }
+        KnownPeople(map)
+    }
+
+    fn read(path: &Path) -> anyhow::Result<RgbImage> {
+        read_png(path)
+    }
+
+    #[test]
+    fn labelled_synthetic_photos_have_labels_that_frame_the_person() {
+        let model = model();
+        let source = tempfile::tempdir().unwrap();
+        synthesize(&SynthOptions {
+            out: source.path().to_path_buf(),
+            count: 5,
+            resolution: 256,
+            seed: 31,
+            progress: false,
+            ..SynthOptions::default()
+        })
+        .unwrap();
+        let finder = known_people(&model, source.path());
+        let mut photos: Vec<PathBuf> = (0..5)
+            .map(|i| source.path().join(format!("images/{i:08}.png")))
+            .collect();
+        // A file that is not an image, and an image with nobody in it.
+        let broken = source.path().join("broken.png");
+        std::fs::write(&broken, b"not a png").unwrap();
+        let empty = source.path().join("empty.png");
+        avatargen::io::images::write_png(&empty, &RgbImage::filled(64, 64, [200, 200, 200]))
+            .unwrap();
+        photos.push(broken.clone());
+        photos.push(empty.clone());
+
+        let out = tempfile::tempdir().unwrap();
+        let options = LabelOptions {
+            resolution: 128,
+            fov_degrees: 20.0,
+            ..LabelOptions::default()
+        };
+        let summary = label_photos(
+            &photos,
+            out.path(),
+            &model,
+            &finder,
+            &read,
+            &options,
+            &|_| {},
+        )
+        .unwrap();
+        println!("{summary:?}");
+        assert_eq!(summary.photos, 7);
+        assert_eq!(summary.labelled, 5, "{summary:?}");
+        let rejected: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.path().join("rejected.json")).unwrap(),
+        )
+        .unwrap();
+        let reasons: Vec<(String, String)> = rejected
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                (
+                    r["file"].as_str().unwrap().to_string(),
+                    r["reason"].as_str().unwrap().to_string(),
+                )
+            })
+            .collect();
+        assert_eq!(reasons.len(), 2, "{reasons:?}");
+        assert!(reasons
+            .iter()
+            .any(|(f, r)| f.ends_with("broken.png") && r.starts_with("unreadable")));
+        assert!(reasons
+            .iter()
+            .any(|(f, r)| f.ends_with("empty.png") && r == "no person found"));
+        assert!(out.path().join("contact_sheet.png").exists());
+
+        // The label's body covers the person left in the aligned image, and the person
+        // fills the frame as asked.
+        for (name, label) in read_dataset_json(&out.path().join("dataset.json")).unwrap() {
+            let image = read_png(&out.path().join(&name)).unwrap();
+            assert_eq!((image.width, image.height), (128, 128));
+            let params = BodyParams::from_poses(
+                std::slice::from_ref(&label.body),
+                model.num_betas(),
+                Device::Cpu,
+                Kind::Float,
+            );
+            let mesh = model.mesh(&model.forward(&params).vertices, 0).unwrap();
+            let body = silhouette(&mesh, &label.camera(), 128, 128, 1).unwrap();
+            let person: Vec<bool> = image
+                .data
+                .chunks(3)
+                .map(|p| p.iter().any(|&c| c < 245))
+                .collect();
+            let inside = body
+                .iter()
+                .zip(&person)
+                .filter(|(b, p)| **b > 127 && **p)
+                .count();
+            let total = body.iter().filter(|b| **b > 127).count();
+            let covered = inside as f64 / total as f64;
+            println!(
+                "{name}: {:.3} of the body's pixels are on the person",
+                covered
+            );
+            assert!(
+                covered > 0.9,
+                "{name}: only {covered} of the body is on the person"
+            );
+        }
+        let report = check_dataset(
+            out.path(),
+            &CheckOptions {
+                samples: 0,
+                ..CheckOptions::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(report.entries, 5);
+    }
+}

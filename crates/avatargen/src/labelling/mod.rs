@@ -5,7 +5,11 @@
 //!
 //! - [`camera_space`]: a body in a camera's own frame, as estimators give it, to a label
 //!   and back; how a crop changes the intrinsics;
-//! - [`fit`]: the SMPLify-style body and camera fit to BlazePose's joints and mask.
+//! - [`fit`]: the SMPLify-style body and camera fit to BlazePose's joints and mask;
+//! - [`align`]: the crop around the fitted body, background removed;
+//! - [`label`]: the `data label` pipeline that joins them, with filtering as the paper.
 
+pub mod align;
 pub mod camera_space;
 pub mod fit;
+pub mod label;
