@@ -4,6 +4,7 @@ use anyhow::{bail, Result};
 use avatargen::data::{
     check_dataset, synthesize, CameraChoice, CheckOptions, OpenOptions, SynthOptions,
 };
+use avatargen::labelling::import::{import, ImportRequest, Tool};
 use avatargen_body::BodyPose;
 use clap::Subcommand;
 use std::path::PathBuf;
@@ -62,6 +63,23 @@ pub enum DataCommand {
         #[arg(long, default_value_t = 16)]
         samples: usize,
         /// Body model the labels are posed with.
+        #[arg(long, default_value = "default")]
+        model: String,
+    },
+    /// Turn the saved output of PARE, ROMP or 4D-Humans (PHALP tracking) into a dataset.
+    Import {
+        /// The estimator: pare, romp or 4d-humans.
+        #[arg(long = "from", value_name = "TOOL")]
+        tool: Tool,
+        /// Its output: a .pkl / .npz file, or a folder of per-image files.
+        file: PathBuf,
+        /// The original images the estimator ran on.
+        #[arg(long)]
+        images: PathBuf,
+        /// Dataset folder to write (images/, dataset.json, rejected.json).
+        #[arg(long)]
+        out: PathBuf,
+        /// `default` (betas are dropped) or the SMPL-format .npz the estimator used.
         #[arg(long, default_value = "default")]
         model: String,
     },
@@ -130,6 +148,56 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 },
             )?;
             print!("{report}");
+            Ok(())
+        }
+        DataCommand::Import {
+            tool,
+            file,
+            images,
+            out,
+            model,
+        } => {
+            let summary = import(&ImportRequest {
+                tool,
+                from: file,
+                images,
+                out,
+                model,
+            })?;
+            for r in &summary.rejected {
+                eprintln!("skipped {}: {}", r.file, r.reason);
+            }
+            println!(
+                "imported {} images from {tool} into {} ({} skipped, listed in rejected.json)",
+                summary.imported,
+                summary.out.display(),
+                summary.rejected.len()
+            );
+            if summary.several_people > 0 {
+                println!(
+                    "{} images show several people; the largest was kept",
+                    summary.several_people
+                );
+            }
+            if summary.betas_dropped {
+                println!(
+                    "betas are SMPL's and were set to zero for the default body; pass \
+                     --model SMPL.npz (the SMPL the estimator used) to keep them"
+                );
+            }
+            let sizes: Vec<String> = summary
+                .sizes
+                .iter()
+                .map(|((w, h), n)| format!("{w}x{h} ({n})"))
+                .collect();
+            if summary.sizes.len() > 1 || summary.sizes.keys().any(|(w, h)| w != h) {
+                println!(
+                    "image sizes: {}; training wants square images of one size: crop and \
+                     resize them (the intrinsics change as docs/datasets.md says)",
+                    sizes.join(", ")
+                );
+            }
+            println!("next: avatargen data check {}", summary.out.display());
             Ok(())
         }
     }

@@ -5,5 +5,9 @@
 //!
 //! - [`camera_space`]: a body in a camera's own frame, as estimators give it, to a label
 //!   and back; how a crop changes the intrinsics.
+//! - [`import`]: the saved outputs of PARE, ROMP and 4D-Humans to a dataset folder.
+//! - [`photo`]: reading photos as people have them (JPEG, PNG, WebP, EXIF orientation).
 
 pub mod camera_space;
+pub mod import;
+pub mod photo;
