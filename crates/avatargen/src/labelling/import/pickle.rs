@@ -147,7 +147,7 @@ pub fn read_pickle_file(path: &Path) -> Result<Value> {
 pub fn read_pickle_bytes(bytes: &[u8]) -> Result<Value> {
     let inflated;
     let bytes = match bytes {
-        [0x78, second, ..] if (0x78u16 * 256 + *second as u16) % 31 == 0 => {
+        [0x78, second, ..] if (0x78u16 * 256 + *second as u16).is_multiple_of(31) => {
             inflated = inflate(flate2::read::ZlibDecoder::new(bytes))?;
             &inflated[..]
         }
@@ -894,7 +894,7 @@ fn new_object(class: &V) -> V {
 }
 
 fn pairs(items: Vec<V>, at: usize) -> Result<Vec<(V, V)>> {
-    if items.len() % 2 != 0 {
+    if !items.len().is_multiple_of(2) {
         bail!("odd number of dict items at offset {at}");
     }
     let mut out = Vec::with_capacity(items.len() / 2);
