@@ -284,15 +284,14 @@ mod tests {
 
     #[test]
     fn matrix_to_axis_angle_inverts_rodrigues_everywhere_including_near_pi() {
-        let axes = [
+        let axes: [[f64; 3]; 4] = [
             [1.0, 0.0, 0.0],
             [0.0, 1.0, 0.0],
             [0.3, -0.5, 0.81],
             [-0.6, 0.1, -0.2],
         ];
         for axis in axes {
-            let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]) as f64;
-            let n = n.sqrt();
+            let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
             for angle in [0.0, 1e-7, 0.4, 1.9, PI - 1e-6, PI] {
                 let a = [
                     axis[0] / n * angle,

@@ -5,11 +5,15 @@
 //!
 //! - [`camera_space`]: a body in a camera's own frame, as estimators give it, to a label
 //!   and back; how a crop changes the intrinsics;
+//! - [`photo`]: reading photos as people have them (JPEG, PNG, WebP, EXIF orientation);
 //! - [`fit`]: the SMPLify-style body and camera fit to BlazePose's joints and mask;
 //! - [`align`]: the crop around the fitted body, background removed;
-//! - [`label`]: the `data label` pipeline that joins them, with filtering as the paper.
+//! - [`label`]: the `data label` pipeline that joins them, with filtering as the paper;
+//! - [`import`]: the saved outputs of PARE, ROMP and 4D-Humans to a dataset folder.
 
 pub mod align;
 pub mod camera_space;
 pub mod fit;
+pub mod import;
 pub mod label;
+pub mod photo;
