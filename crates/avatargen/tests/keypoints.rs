@@ -5,7 +5,7 @@
 use avatargen::data::synth::{synthesize, SynthOptions};
 use avatargen::io::images::read_png;
 use avatargen::keypoints::blazepose::{
-    decode, network_input, PoseLandmarker, SquareRegion, BODY_LANDMARKS,
+    decode, network_input, world_landmarks, PoseLandmarker, SquareRegion, BODY_LANDMARKS,
 };
 use avatargen::keypoints::joint_map::{positions, smpl_joints_from_landmarks, SMPL_FROM_BLAZEPOSE};
 use avatargen::keypoints::pck::{
@@ -86,6 +86,46 @@ fn rust_landmarks_match_mediapipe_tflite_on_the_reference_image() {
             worst[2] <= 0.05 && worst[3] <= 0.01 && worst[4] <= 0.01,
             "{name}: {worst:?}"
         );
+
+        // The world landmarks and the person mask, the outputs the landmarks don't use.
+        let world_3d = numbers(&case["world_3d"], "world_3d");
+        assert_eq!(raw.world.len(), world_3d.len());
+        let worst_world = raw
+            .world
+            .iter()
+            .zip(&world_3d)
+            .map(|(&got, &want)| (got as f64 - want).abs())
+            .fold(0f64, f64::max);
+        // The body's 33 are the first 33 triples, as the network gives them.
+        let world = world_landmarks(&raw).unwrap();
+        assert_eq!(world.concat(), raw.world[..3 * BODY_LANDMARKS]);
+        let samples = numbers(&case["segmentation_samples"], "segmentation_samples");
+        let mut worst_mask = 0f64;
+        for (i, want) in samples.iter().enumerate() {
+            let (row, col) = (4 + 8 * (i / 32), 4 + 8 * (i % 32));
+            let got = raw.segmentation[row * 256 + col] as f64;
+            let sigmoid = |v: f64| 1.0 / (1.0 + (-v).exp());
+            worst_mask = worst_mask.max((sigmoid(got) - sigmoid(*want)).abs());
+        }
+        let mask_sum: f64 = raw
+            .segmentation
+            .iter()
+            .map(|&v| 1.0 / (1.0 + (-(v as f64)).exp()))
+            .sum();
+        let expected_mask_sum = number(
+            &case["segmentation_sigmoid_sum"],
+            "segmentation_sigmoid_sum",
+        );
+        eprintln!(
+            "{name}: |tract - TFLite| world_3d {worst_world:.1e} m, mask (after the sigmoid) {worst_mask:.1e}, \
+             mask sum {mask_sum:.1} vs {expected_mask_sum:.1}"
+        );
+        assert!(
+            worst_world < 1e-3,
+            "{name}: world landmarks {worst_world} m off"
+        );
+        assert!(worst_mask < 1e-2, "{name}: mask {worst_mask} off");
+        assert!((mask_sum - expected_mask_sum).abs() < 1e-3 * expected_mask_sum);
 
         // Decoding and mapping back: against MediaPipe's calculators written in numpy.
         let landmarks = decode(&raw, region).unwrap();

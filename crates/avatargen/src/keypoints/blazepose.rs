@@ -13,7 +13,14 @@
 //! - `RefineLandmarksFromHeatmapCalculator` (kernel 7, minimum confidence 0.5): x and y
 //!   replaced by the sigmoid-weighted mean heatmap cell around them;
 //! - the pose flag is already a probability; MediaPipe drops the pose at or below 0.5;
-//! - `LandmarkProjectionCalculator`: back into the image through the crop's rectangle.
+//! - `LandmarkProjectionCalculator`: back into the image through the crop's rectangle;
+//! - `TensorsToLandmarksCalculator` with no scaling for the world landmarks: metres,
+//!   origin between the hips, MediaPipe's axes (x towards the image's right, y down, z away
+//!   from the camera: the person's left shoulder has x > 0 when they face the camera, the
+//!   nose y < 0 and, facing the camera, z < 0); `WorldLandmarkProjectionCalculator` only
+//!   rotates them by the crop's rotation, which is 0 for our axis-aligned crops;
+//! - `TensorsToSegmentationCalculator`: a sigmoid on the person mask logits (its projection
+//!   into the image is [`super::person::Mask`]).
 //!
 //! What differs from MediaPipe, on purpose: the crop is an axis-aligned square the caller
 //! gives (MediaPipe's is rotated upright from a detector or the previous frame's
@@ -51,6 +58,20 @@ pub const POSE_PRESENCE_THRESHOLD: f32 = 0.5;
 const LANDMARKS_OUTPUT: &str = "ld_3d";
 const POSE_FLAG_OUTPUT: &str = "output_poseflag";
 const HEATMAP_OUTPUT: &str = "output_heatmap";
+const WORLD_OUTPUT: &str = "world_3d";
+const SEGMENTATION_OUTPUT: &str = "output_segmentation";
+/// Every output this module reads, in the order `run` returns them.
+const OUTPUTS: [&str; 5] = [
+    LANDMARKS_OUTPUT,
+    POSE_FLAG_OUTPUT,
+    HEATMAP_OUTPUT,
+    WORLD_OUTPUT,
+    SEGMENTATION_OUTPUT,
+];
+/// The auxiliary landmarks MediaPipe tracks its crop with: the crop's centre and a point
+/// on its circle (`PoseLandmarksToRoi`).
+pub const AUXILIARY_CENTRE: usize = 33;
+pub const AUXILIARY_SCALE_POINT: usize = 34;
 
 /// The bundled model, relative to `assets/`.
 pub const MODEL_ASSET: &str = "keypoints/pose_landmark_full.onnx";
@@ -114,11 +135,20 @@ impl SquareRegion {
 
     /// Image position of a point of the network input, `u`, `v` in [0, 256].
     pub fn to_image(&self, u: f32, v: f32) -> (f32, f32) {
-        let scale = self.side / INPUT_SIZE as f32;
+        self.normalised_to_image(u / INPUT_SIZE as f32, v / INPUT_SIZE as f32)
+    }
+
+    /// Image position of a point given as a fraction of the square, `u`, `v` in [0, 1].
+    pub fn normalised_to_image(&self, u: f32, v: f32) -> (f32, f32) {
         (
-            self.cx + (u - INPUT_SIZE as f32 / 2.0) * scale,
-            self.cy + (v - INPUT_SIZE as f32 / 2.0) * scale,
+            self.cx + (u - 0.5) * self.side,
+            self.cy + (v - 0.5) * self.side,
         )
+    }
+
+    /// Whether the square is usable as a crop: finite centre, positive finite side.
+    pub fn is_valid(&self) -> bool {
+        self.side.is_finite() && self.side > 0.0 && self.cx.is_finite() && self.cy.is_finite()
     }
 }
 
@@ -157,6 +187,10 @@ pub struct RawOutput {
     pub pose_flag: f32,
     /// `output_heatmap`: 64 × 64 × 39 logits, row-major, landmark last.
     pub heatmap: Vec<f32>,
+    /// `world_3d`: 39 × (x, y, z) in metres, origin between the hips.
+    pub world: Vec<f32>,
+    /// `output_segmentation`: 256 × 256 person mask logits, row-major.
+    pub segmentation: Vec<f32>,
 }
 
 /// The landmark network, loaded once and run per crop. Single-threaded: run one per
@@ -208,8 +242,7 @@ impl PoseLandmarker {
             .map_err(|e| anyhow::anyhow!("not a readable ONNX model: {e}"))?
             .with_input_fact(0, f32::fact([1, INPUT_SIZE, INPUT_SIZE, 3]).into())
             .map_err(|e| anyhow::anyhow!("input 0 is not a 1×256×256×3 float image: {e}"))?
-            // Naming the outputs prunes the ones never read (the person mask, world points).
-            .with_outputs_by_name([LANDMARKS_OUTPUT, POSE_FLAG_OUTPUT, HEATMAP_OUTPUT])
+            .with_outputs_by_name(OUTPUTS)
             .map_err(|e| anyhow::anyhow!("outputs: {e}"))?
             .into_optimized()
             .map_err(|e| anyhow::anyhow!("cannot type or optimise the network: {e}"))?
@@ -219,12 +252,10 @@ impl PoseLandmarker {
             vec![1, NETWORK_LANDMARKS * VALUES_PER_LANDMARK],
             vec![1, 1],
             vec![1, HEATMAP_SIZE, HEATMAP_SIZE, NETWORK_LANDMARKS],
+            vec![1, NETWORK_LANDMARKS * 3],
+            vec![1, INPUT_SIZE, INPUT_SIZE, 1],
         ];
-        for (ix, (name, shape)) in [LANDMARKS_OUTPUT, POSE_FLAG_OUTPUT, HEATMAP_OUTPUT]
-            .iter()
-            .zip(&expected)
-            .enumerate()
-        {
+        for (ix, (name, shape)) in OUTPUTS.iter().zip(&expected).enumerate() {
             let fact = model
                 .model()
                 .output_fact(ix)
@@ -271,49 +302,81 @@ impl PoseLandmarker {
             landmarks: values(0)?,
             pose_flag: pose_flag[0],
             heatmap: values(2)?,
+            world: values(3)?,
+            segmentation: values(4)?,
         })
     }
 
     /// The body landmarks of the person in `region`, in `image`'s pixels.
     pub fn landmarks(&self, image: &RgbImage, region: SquareRegion) -> Result<Landmarks> {
-        let input = network_input(image, region)?;
-        let raw = self.run(&input)?;
+        let raw = self.run_on(image, region)?;
         decode(&raw, region)
     }
+
+    /// The network's raw outputs for the crop `region` of `image`.
+    pub fn run_on(&self, image: &RgbImage, region: SquareRegion) -> Result<RawOutput> {
+        self.run(&network_input(image, region)?)
+    }
+}
+
+/// What a crop holds where it reaches outside the image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Border {
+    /// The edge pixels repeated (OpenCV's `BORDER_REPLICATE`, the landmark crop's).
+    Replicate,
+    /// Black (`BORDER_ZERO`, the detector's letterbox).
+    Zero,
 }
 
 /// The network input for a region: each input pixel samples the region at its centre,
 /// bilinearly, with the image's edge pixels repeated outside it; values / 255.
 pub fn network_input(image: &RgbImage, region: SquareRegion) -> Result<Vec<f32>> {
+    resample_square(image, region, INPUT_SIZE, Border::Replicate)
+}
+
+/// `region` of `image` resampled to `size` × `size` RGB values in [0, 1], row-major: output
+/// pixel j samples the region at its centre (image pixel i spans [i, i + 1)), bilinearly,
+/// with `border` where a neighbour lies outside the image.
+pub fn resample_square(
+    image: &RgbImage,
+    region: SquareRegion,
+    size: usize,
+    border: Border,
+) -> Result<Vec<f32>> {
     ensure!(
         image.width > 0 && image.height > 0,
         "cannot crop an empty image"
     );
     ensure!(
-        region.side.is_finite()
-            && region.side > 0.0
-            && region.cx.is_finite()
-            && region.cy.is_finite(),
+        region.is_valid(),
         "the crop region needs a finite centre and a positive side, got {region:?}"
     );
-    let step = region.side as f64 / INPUT_SIZE as f64;
+    let step = region.side as f64 / size as f64;
     let origin_x = region.cx as f64 - region.side as f64 / 2.0;
     let origin_y = region.cy as f64 - region.side as f64 / 2.0;
-    // Sample positions in index space, where pixel i's centre is at i.
-    let positions = |origin: f64, extent: usize| -> Vec<(usize, usize, f64)> {
-        (0..INPUT_SIZE)
+    // Per output column (row): the two neighbouring image columns (rows) in index space,
+    // where pixel i's centre is at i, and the weight of the second; `None` is black.
+    let positions = |origin: f64, extent: usize| -> Vec<(Option<usize>, Option<usize>, f64)> {
+        let last = (extent - 1) as f64;
+        let index = |i: f64| match border {
+            Border::Replicate => Some(i.clamp(0.0, last) as usize),
+            Border::Zero => (0.0..=last).contains(&i).then_some(i as usize),
+        };
+        (0..size)
             .map(|j| {
                 let x = origin + (j as f64 + 0.5) * step - 0.5;
                 let x0 = x.floor();
-                let clamp = |i: f64| i.clamp(0.0, (extent - 1) as f64) as usize;
-                (clamp(x0), clamp(x0 + 1.0), x - x0)
+                (index(x0), index(x0 + 1.0), x - x0)
             })
             .collect()
     };
     let columns = positions(origin_x, image.width);
     let rows = positions(origin_y, image.height);
-    let pixel = |x: usize, y: usize, c: usize| image.data[3 * (y * image.width + x) + c] as f64;
-    let mut input = Vec::with_capacity(INPUT_SIZE * INPUT_SIZE * 3);
+    let pixel = |x: Option<usize>, y: Option<usize>, c: usize| match (x, y) {
+        (Some(x), Some(y)) => image.data[3 * (y * image.width + x) + c] as f64,
+        _ => 0.0,
+    };
+    let mut input = Vec::with_capacity(size * size * 3);
     for &(ya, yb, fy) in &rows {
         for &(xa, xb, fx) in &columns {
             for c in 0..3 {
@@ -326,7 +389,7 @@ pub fn network_input(image: &RgbImage, region: SquareRegion) -> Result<Vec<f32>>
     Ok(input)
 }
 
-fn sigmoid(x: f32) -> f32 {
+pub(crate) fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
@@ -366,8 +429,7 @@ fn refine_from_heatmap(position: [f32; 2], heatmap: &[f32], landmark: usize) -> 
     }
 }
 
-/// The body landmarks in image pixels from the network's outputs for `region`.
-pub fn decode(raw: &RawOutput, region: SquareRegion) -> Result<Landmarks> {
+fn check_sizes(raw: &RawOutput) -> Result<()> {
     let values = NETWORK_LANDMARKS * VALUES_PER_LANDMARK;
     let cells = HEATMAP_SIZE * HEATMAP_SIZE * NETWORK_LANDMARKS;
     if raw.landmarks.len() != values || raw.heatmap.len() != cells {
@@ -377,12 +439,26 @@ pub fn decode(raw: &RawOutput, region: SquareRegion) -> Result<Landmarks> {
             raw.heatmap.len()
         );
     }
+    Ok(())
+}
+
+/// Landmark `k` (of all 39) in image pixels: x / 256, y / 256, heatmap refinement, then
+/// through the crop. The caller has checked the sizes.
+fn image_point(raw: &RawOutput, k: usize, region: SquareRegion) -> [f32; 2] {
+    let v = &raw.landmarks[k * VALUES_PER_LANDMARK..(k + 1) * VALUES_PER_LANDMARK];
+    let normalised = [v[0] / INPUT_SIZE as f32, v[1] / INPUT_SIZE as f32];
+    let [u, w] = refine_from_heatmap(normalised, &raw.heatmap, k);
+    let (x, y) = region.normalised_to_image(u, w);
+    [x, y]
+}
+
+/// The body landmarks in image pixels from the network's outputs for `region`.
+pub fn decode(raw: &RawOutput, region: SquareRegion) -> Result<Landmarks> {
+    check_sizes(raw)?;
     let mut points = [Landmark::default(); BODY_LANDMARKS];
     for (k, point) in points.iter_mut().enumerate() {
         let v = &raw.landmarks[k * VALUES_PER_LANDMARK..(k + 1) * VALUES_PER_LANDMARK];
-        let normalised = [v[0] / INPUT_SIZE as f32, v[1] / INPUT_SIZE as f32];
-        let [u, w] = refine_from_heatmap(normalised, &raw.heatmap, k);
-        let (x, y) = region.to_image(u * INPUT_SIZE as f32, w * INPUT_SIZE as f32);
+        let [x, y] = image_point(raw, k, region);
         *point = Landmark {
             x,
             y,
@@ -394,6 +470,33 @@ pub fn decode(raw: &RawOutput, region: SquareRegion) -> Result<Landmarks> {
         points,
         pose_score: raw.pose_flag,
     })
+}
+
+/// The auxiliary landmarks 33 (centre) and 34 (scale point) in image pixels, decoded as the
+/// body's (MediaPipe refines all 39 from the heatmap before splitting them off).
+pub fn auxiliary_points(raw: &RawOutput, region: SquareRegion) -> Result<[[f32; 2]; 2]> {
+    check_sizes(raw)?;
+    Ok([
+        image_point(raw, AUXILIARY_CENTRE, region),
+        image_point(raw, AUXILIARY_SCALE_POINT, region),
+    ])
+}
+
+/// The 33 body landmarks in metres, as the network gives them (x right, y down, z away from
+/// the camera, origin between the hips; see the module docs). The crop is axis-aligned, so
+/// MediaPipe's rotation back by the crop's angle is the identity.
+pub fn world_landmarks(raw: &RawOutput) -> Result<[[f32; 3]; BODY_LANDMARKS]> {
+    ensure!(
+        raw.world.len() == NETWORK_LANDMARKS * 3,
+        "network output of {} world landmark values, expected {}",
+        raw.world.len(),
+        NETWORK_LANDMARKS * 3
+    );
+    let mut world = [[0f32; 3]; BODY_LANDMARKS];
+    for (k, point) in world.iter_mut().enumerate() {
+        point.copy_from_slice(&raw.world[3 * k..3 * k + 3]);
+    }
+    Ok(world)
 }
 
 #[cfg(test)]
