@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Convert MediaPipe BlazePose's full landmark network to ONNX, check it, and write the
-reference fixture the Rust tests compare against.
+"""Convert MediaPipe BlazePose's full landmark network and its person detector to ONNX,
+check them, and write the reference fixtures the Rust tests compare against.
 
 What it does, in order (each step prints what it found):
 
@@ -27,7 +27,15 @@ What it does, in order (each step prints what it found):
    landmarks decoded and mapped back to image pixels as MediaPipe's graph does. The crop
    and decoding are written independently of the Rust code, which the tests check
    against.
-6. Writes `LICENSE-mediapipe.txt` (notice + the wheel's Apache-2.0 text) next to the ONNX.
+6. The person detector (`mediapipe/modules/pose_detection/pose_detection.tflite`): reads
+   the options of MediaPipe's PoseDetectionCpu, PoseDetectionToRoi and PoseLandmarksToRoi
+   graphs and fails if they differ from what `keypoints/detector.rs` and `person.rs`
+   implement; densifies its sparse (DENSIFY) weights, converts it as in 3, checks
+   onnxruntime against TFLite on the raw outputs, and writes `reference_detection.json`:
+   the TFLite outputs and the whole person pipeline (detection, crops, landmarks, world
+   landmarks, mask) in numpy, on the reference image, on it pasted onto a larger canvas,
+   and on a blank canvas.
+7. Writes `LICENSE-mediapipe.txt` (notice + the wheel's Apache-2.0 text) next to the ONNX.
 
 Run from the repository root (see tools/README.md):
 
@@ -475,7 +483,7 @@ def fixture(image_path: Path, interpreter, facts: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------------------
-# 7. The person detector (pose_detection.tflite) and the whole "find the person" pipeline
+# 6. The person detector (pose_detection.tflite) and the whole "find the person" pipeline
 
 
 DETECTOR_IN_WHEEL = "mediapipe/modules/pose_detection/pose_detection.tflite"
