@@ -336,3 +336,17 @@ fn a_missing_or_garbage_model_is_one_error_naming_the_file() {
     assert!(message.contains("not a readable ONNX model"), "{message}");
     assert_eq!(message.matches("garbage.onnx").count(), 1, "{message}");
 }
+
+#[test]
+fn without_the_mask_the_landmarks_and_world_points_are_the_same() {
+    let image = read_png(&keypoint_assets().join("reference.png")).unwrap();
+    let region = SquareRegion::around_image(image.width, image.height);
+    let lean = PoseLandmarker::load_without_mask(&PoseLandmarker::default_path().unwrap()).unwrap();
+    let without = lean.run_on(&image, region).unwrap();
+    let with = landmarker().run_on(&image, region).unwrap();
+    assert!(without.segmentation.is_empty());
+    assert_eq!(with.segmentation.len(), 256 * 256);
+    assert_eq!(without.landmarks, with.landmarks);
+    assert_eq!(without.world, with.world);
+    assert_eq!(without.pose_flag, with.pose_flag);
+}

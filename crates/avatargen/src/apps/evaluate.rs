@@ -259,7 +259,7 @@ pub fn load_networks(
         networks.vgg16 = Some(FeatureNetwork::vgg16(&path, device)?);
     }
     if metrics.contains(&Metric::Pck) {
-        networks.keypoints = Some(crate::keypoints::PoseLandmarker::load_default()?);
+        networks.keypoints = Some(crate::keypoints::PoseLandmarker::load_default_without_mask()?);
     }
     if metrics.contains(&Metric::Depth) {
         if let Some(path) = depth_model {

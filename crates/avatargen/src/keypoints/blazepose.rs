@@ -189,7 +189,8 @@ pub struct RawOutput {
     pub heatmap: Vec<f32>,
     /// `world_3d`: 39 × (x, y, z) in metres, origin between the hips.
     pub world: Vec<f32>,
-    /// `output_segmentation`: 256 × 256 person mask logits, row-major.
+    /// `output_segmentation`: 256 × 256 person mask logits, row-major; empty from a model
+    /// loaded without the mask ([`PoseLandmarker::load_without_mask`]).
     pub segmentation: Vec<f32>,
 }
 
@@ -224,9 +225,25 @@ impl PoseLandmarker {
         Self::load(&Self::default_path()?)
     }
 
-    /// Loads and optimises a landmark model written by `tools/convert_blazepose.py`.
+    /// Loads the bundled model without its person mask (for landmarks alone, as PCK).
+    pub fn load_default_without_mask() -> Result<Self> {
+        Self::load_without_mask(&Self::default_path()?)
+    }
+
+    /// Loads and optimises a landmark model written by `tools/convert_blazepose.py`, with
+    /// every output this module reads.
     pub fn load(path: &Path) -> Result<Self> {
-        Self::build(path).with_context(|| {
+        Self::load_outputs(path, &OUTPUTS)
+    }
+
+    /// As [`Self::load`] but without the person mask: tract then prunes the mask's decoder,
+    /// about a third of the network's time; [`RawOutput::segmentation`] is empty.
+    pub fn load_without_mask(path: &Path) -> Result<Self> {
+        Self::load_outputs(path, &OUTPUTS[..OUTPUTS.len() - 1])
+    }
+
+    fn load_outputs(path: &Path, outputs: &[&str]) -> Result<Self> {
+        Self::build(path, outputs).with_context(|| {
             format!(
                 "cannot load the BlazePose landmark model {} (expected the ONNX file that \
                  tools/convert_blazepose.py writes)",
@@ -235,14 +252,14 @@ impl PoseLandmarker {
         })
     }
 
-    fn build(path: &Path) -> Result<Self> {
+    fn build(path: &Path, outputs: &[&str]) -> Result<Self> {
         ensure!(path.is_file(), "no such file");
         let model = tract_onnx::onnx()
             .model_for_path(path)
             .map_err(|e| anyhow::anyhow!("not a readable ONNX model: {e}"))?
             .with_input_fact(0, f32::fact([1, INPUT_SIZE, INPUT_SIZE, 3]).into())
             .map_err(|e| anyhow::anyhow!("input 0 is not a 1×256×256×3 float image: {e}"))?
-            .with_outputs_by_name(OUTPUTS)
+            .with_outputs_by_name(outputs.iter().copied())
             .map_err(|e| anyhow::anyhow!("outputs: {e}"))?
             .into_optimized()
             .map_err(|e| anyhow::anyhow!("cannot type or optimise the network: {e}"))?
@@ -255,7 +272,7 @@ impl PoseLandmarker {
             vec![1, NETWORK_LANDMARKS * 3],
             vec![1, INPUT_SIZE, INPUT_SIZE, 1],
         ];
-        for (ix, (name, shape)) in OUTPUTS.iter().zip(&expected).enumerate() {
+        for (ix, (name, shape)) in outputs.iter().zip(&expected).enumerate() {
             let fact = model
                 .model()
                 .output_fact(ix)
@@ -303,7 +320,11 @@ impl PoseLandmarker {
             pose_flag: pose_flag[0],
             heatmap: values(2)?,
             world: values(3)?,
-            segmentation: values(4)?,
+            segmentation: if outputs.len() > 4 {
+                values(4)?
+            } else {
+                Vec::new()
+            },
         })
     }
 

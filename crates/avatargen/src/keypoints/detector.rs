@@ -160,7 +160,7 @@ impl PersonDetection {
 }
 
 /// A square in image pixels turned by `rotation` radians about its centre (MediaPipe's
-/// `NormalizedRect` in pixels; positive turns the image content clockwise upright).
+/// `NormalizedRect` in pixels, its `rotation` as MediaPipe computes it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RotatedSquare {
     pub cx: f32,
@@ -534,10 +534,10 @@ mod tests {
         assert!(upright.rotation.abs() < 1e-6, "{upright:?}");
         assert!((upright.side - 250.0).abs() < 1e-4);
         assert_eq!(upright.bounding_square().side, upright.side);
-        // Leaning 45° to the image's right: rotation −45°... the crop turns by −π/4 and the
-        // axis-aligned square containing it is √2 larger.
+        // Leaning 45° to the image's right (scale point up and right): rotation π/4, and
+        // the axis-aligned square containing the crop is √2 larger.
         let leaning = RotatedSquare::from_alignment_points([0.0, 0.0], [10.0, -10.0]);
-        assert!((leaning.rotation + PI / 4.0).abs() < 1e-6, "{leaning:?}");
+        assert!((leaning.rotation - PI / 4.0).abs() < 1e-6, "{leaning:?}");
         let square = leaning.bounding_square();
         assert!((square.side - leaning.side * 2f32.sqrt()).abs() < 1e-3);
         // Upside down: rotation −π, normalised into [−π, π).

@@ -213,11 +213,13 @@ mod tests {
         };
         let mask = Mask::from_logits(&logits, region, 8, 4).unwrap();
         for y in 0..4 {
+            // Outside the crop exactly 0; inside, the mask's sigmoid (1 − 2e-22 or 2e-22).
             assert_eq!(mask.at(0, y), 0.0);
             assert_eq!(mask.at(1, y), 0.0);
-            assert_eq!(mask.at(2, y), 1.0);
-            assert_eq!(mask.at(3, y), 1.0);
-            assert_eq!(mask.at(4, y), 0.0);
+            assert!(mask.at(2, y) > 1.0 - 1e-6);
+            assert!(mask.at(3, y) > 1.0 - 1e-6);
+            assert!(mask.at(4, y) < 1e-6);
+            assert_eq!(mask.at(6, y), 0.0);
             assert_eq!(mask.at(7, y), 0.0);
         }
         assert_eq!(mask.at(8, 0), 0.0);
