@@ -176,8 +176,8 @@ mod pipeline {
     use avatargen::io::images::{read_png, RgbImage};
     use avatargen::keypoints::blazepose::{Landmark, Landmarks, BODY_LANDMARKS};
     use avatargen::keypoints::joint_map::LandmarkSource;
-    use avatargen::labelling::align::ImageMask;
-    use avatargen::labelling::camera_space::camera_space_from_label;
+    use avatargen::keypoints::person::Mask;
+    use avatargen::labelling::camera_space::{camera_space_from_label, rest_pelvis};
     use avatargen::labelling::label::{label_photos, FindPerson, LabelOptions, Observation};
     use avatargen_geometry::raster::silhouette;
     use std::collections::HashMap;
@@ -197,12 +197,7 @@ mod pipeline {
         let mut map = HashMap::new();
         for (name, label) in read_dataset_json(&dir.join("dataset.json")).unwrap() {
             let photo = read_png(&dir.join(&name)).unwrap();
-            let pelvis = {
-                let zero = tch::Tensor::from_slice(&label.body.betas).view([1, -1]);
-                let shaped = model.shaped_vertices(&zero);
-                let j = tensor_to_vec_f32(&model.rest_joints(&zero, &shaped));
-                [j[0] as f64, j[1] as f64, j[2] as f64]
-            };
+            let pelvis = rest_pelvis(model, &label.body.betas);
             let body = camera_space_from_label(&label, pelvis, photo.width, photo.height);
             let joints = camera_joints(model, &body);
             let mut points = [Landmark::default(); BODY_LANDMARKS];
@@ -239,7 +234,7 @@ mod pipeline {
                         pose_score: 1.0,
                     },
                     world,
-                    mask: Some(ImageMask {
+                    mask: Some(Mask {
                         width: mask.width,
                         height: mask.height,
                         data,

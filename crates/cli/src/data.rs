@@ -4,7 +4,9 @@ use anyhow::{bail, Result};
 use avatargen::data::{
     check_dataset, synthesize, CameraChoice, CheckOptions, OpenOptions, SynthOptions,
 };
+use avatargen::labelling::align::Background;
 use avatargen::labelling::import::{import, ImportRequest, Tool};
+use avatargen::labelling::label::{label_folder, LabelOptions, LabelRequest};
 use avatargen_body::BodyPose;
 use clap::Subcommand;
 use std::path::PathBuf;
@@ -42,6 +44,37 @@ pub enum DataCommand {
         /// `sampled` (a fashion-photo view per image) or `front` (one frontal view).
         #[arg(long, default_value = "sampled")]
         camera: CameraChoice,
+    },
+    /// Label a folder of photos: find each person (BlazePose), fit body and camera, drop
+    /// partial bodies and poor fits (listed in rejected.json), crop around the body with the
+    /// background removed, and write images/, dataset.json and contact_sheet.png.
+    Label {
+        /// Folder of JPEG, PNG or WebP photos.
+        photos: PathBuf,
+        /// Dataset folder to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// `default` (the bundled body) or an SMPL-format .npz.
+        #[arg(long, default_value = "default")]
+        model: String,
+        /// Side of the square output images.
+        #[arg(long, default_value_t = 512)]
+        resolution: usize,
+        /// `white` (removed with the person mask) or `keep`.
+        #[arg(long, default_value = "white")]
+        background: Background,
+        /// Field of view assumed across each photo's longer side, degrees.
+        #[arg(long, default_value_t = 40.0)]
+        fov: f64,
+        /// Drop fits whose joints are off by more than this fraction of the person's size.
+        #[arg(long, default_value_t = 0.05)]
+        max_reprojection: f32,
+        /// Photos fitted together.
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// Replace a dataset already in --out.
+        #[arg(long)]
+        overwrite: bool,
     },
     /// Validate a dataset folder or zip, print its distributions, write a contact sheet.
     Check {
@@ -87,6 +120,59 @@ pub enum DataCommand {
 
 pub fn run(cmd: DataCommand) -> Result<()> {
     match cmd {
+        DataCommand::Label {
+            photos,
+            out,
+            model,
+            resolution,
+            background,
+            fov,
+            max_reprojection,
+            batch,
+            overwrite,
+        } => {
+            let summary = label_folder(&LabelRequest {
+                photos,
+                out: out.clone(),
+                model: model.clone(),
+                overwrite,
+                options: LabelOptions {
+                    resolution,
+                    background,
+                    fov_degrees: fov,
+                    max_reprojection,
+                    batch,
+                    ..LabelOptions::default()
+                },
+                progress: true,
+            })?;
+            println!(
+                "labelled {} of {} photos in {:.1} s ({:.2} photos/s); {} rejected (see {}); median joint error {:.1} px ({:.1}% of the person's size)",
+                summary.labelled,
+                summary.photos,
+                summary.seconds,
+                summary.photos_per_second,
+                summary.rejected,
+                out.join("rejected.json").display(),
+                summary.median_reprojection_px,
+                100.0 * summary.median_reprojection_relative,
+            );
+            if summary.labelled == 0 {
+                bail!(
+                    "no photo could be labelled (reasons in {})",
+                    out.join("rejected.json").display()
+                );
+            }
+            let report = check_dataset(
+                &out,
+                &CheckOptions {
+                    model,
+                    ..CheckOptions::default()
+                },
+            )?;
+            print!("{report}");
+            Ok(())
+        }
         DataCommand::Synth {
             out,
             count,

@@ -4,6 +4,7 @@
 //! camera's intrinsics follow it exactly ([`super::camera_space::PixelCamera::cropped`]).
 
 use crate::io::images::RgbImage;
+use crate::keypoints::person::Mask;
 use anyhow::{ensure, Result};
 use image::imageops::{resize, FilterType};
 
@@ -11,14 +12,6 @@ use image::imageops::{resize, FilterType};
 /// synthetic data's 80–94% (`data/synth/camera_sampler.rs`), so labelled photos frame
 /// people as the synthetic sets do.
 pub const BODY_FILL: f64 = 0.87;
-
-/// A person mask in image pixels: probabilities in [0, 1], row-major.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ImageMask {
-    pub width: usize,
-    pub height: usize,
-    pub data: Vec<f32>,
-}
 
 /// What replaces the background.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -78,7 +71,7 @@ pub fn crop_around(points: &[[f64; 2]], fill: f64) -> Option<Crop> {
 /// resized to `resolution`² with a Lanczos filter.
 pub fn crop_photo(
     photo: &RgbImage,
-    mask: Option<&ImageMask>,
+    mask: Option<&Mask>,
     crop: Crop,
     background: Background,
     resolution: usize,
@@ -165,7 +158,7 @@ mod tests {
         // A mask that is zero everywhere but the red pixel leaves only it.
         let mut data = vec![0.0; 40 * 30];
         data[12 * 40 + 25] = 1.0;
-        let mask = ImageMask {
+        let mask = Mask {
             width: 40,
             height: 30,
             data,

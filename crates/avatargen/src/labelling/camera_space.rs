@@ -19,8 +19,22 @@
 use crate::data::labels::Label;
 use anyhow::{ensure, Result};
 use avatargen_body::rotation::{axis_angle_to_matrix_f64, matrix_to_axis_angle_f64};
-use avatargen_body::BodyPose;
+use avatargen_body::{BodyModel, BodyPose};
 use avatargen_geometry::camera::Camera;
+
+/// j₀: the shaped rest pelvis of `model` for `betas`.
+pub fn rest_pelvis(model: &BodyModel, betas: &[f32]) -> [f64; 3] {
+    let betas = tch::Tensor::from_slice(betas)
+        .view([1, -1])
+        .to_kind(model.kind())
+        .to_device(model.device());
+    let shaped = model.shaped_vertices(&betas);
+    let joints = model
+        .rest_joints(&betas, &shaped)
+        .to_kind(tch::Kind::Double);
+    let p: Vec<f64> = Vec::try_from(joints.select(1, 0).flatten(0, -1)).expect("3 floats");
+    [p[0], p[1], p[2]]
+}
 
 /// A pinhole camera's intrinsics in pixels, for an image of `width` × `height`.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -6,14 +6,15 @@
 //! size runs in bounded memory: finding runs on every thread, the fit batched over the
 //! chunk.
 
-use super::align::{crop_around, crop_photo, Background, Crop, ImageMask, BODY_FILL};
-use super::camera_space::{label_from_camera_space, PixelCamera};
+use super::align::{crop_around, crop_photo, Background, Crop, BODY_FILL};
+use super::camera_space::{label_from_camera_space, rest_pelvis, PixelCamera};
 use super::fit::{fit_bodies, FitOptions, FitTargets, MaskField, MIN_VISIBILITY};
 use crate::data::labels::{write_dataset_json, Label};
 use crate::io::atomic::write_atomic;
 use crate::io::images::{grid, write_png, RgbImage};
 use crate::keypoints::blazepose::{Landmarks, BODY_LANDMARKS, LANDMARK_NAMES};
 use crate::keypoints::joint_map::{LandmarkSource, SMPL_FROM_BLAZEPOSE};
+use crate::keypoints::person::{Mask, PersonFinder};
 use anyhow::{ensure, Context, Result};
 use avatargen_body::tensors::tensor_to_vec_f32;
 use avatargen_body::{BodyModel, BodyParams, BodyPose};
@@ -33,12 +34,23 @@ pub struct Observation {
     /// Metric landmarks: metres, origin between the hips, the camera's axes.
     pub world: [[f32; 3]; BODY_LANDMARKS],
     /// Person mask in image pixels.
-    pub mask: Option<ImageMask>,
+    pub mask: Option<Mask>,
 }
 
 /// Finds the most prominent person in a photo; `None` when there is none.
 pub trait FindPerson: Sync {
     fn observe(&self, photo: &RgbImage) -> Result<Option<Observation>>;
+}
+
+/// BlazePose: detector, landmarks on its crop, landmarks again on the crop they track.
+impl FindPerson for PersonFinder {
+    fn observe(&self, photo: &RgbImage) -> Result<Option<Observation>> {
+        Ok(self.find(photo)?.map(|p| Observation {
+            landmarks: p.landmarks,
+            world: p.world,
+            mask: Some(p.mask),
+        }))
+    }
 }
 
 /// Reads a photo (orientation applied, RGB); errors name the file.
@@ -434,11 +446,7 @@ fn align(
         options.resolution,
         options.resolution,
     );
-    let rest_pelvis = {
-        let r = tensor_to_vec_f32(&output.rest_joints.get(0).get(0));
-        [r[0] as f64, r[1] as f64, r[2] as f64]
-    };
-    let label = label_from_camera_space(&cropped, rest_pelvis)?;
+    let label = label_from_camera_space(&cropped, rest_pelvis(model, &body.betas))?;
     Ok(Aligned { image, label })
 }
 
@@ -485,4 +493,55 @@ fn overlay(model: &BodyModel, aligned: &Aligned, side: usize) -> Result<RgbImage
         })
         .collect();
     RgbImage::new(side, side, data)
+}
+
+/// One `data label` run.
+#[derive(Debug, Clone)]
+pub struct LabelRequest {
+    /// Folder of photos (not searched recursively).
+    pub photos: PathBuf,
+    /// Dataset folder to write.
+    pub out: PathBuf,
+    /// `default` or an SMPL-format `.npz`.
+    pub model: String,
+    /// Replace a dataset already in `out`.
+    pub overwrite: bool,
+    pub options: LabelOptions,
+    pub progress: bool,
+}
+
+/// `data label`: every photo of a folder, with a progress bar, through [`label_photos`]
+/// with BlazePose and the photo reader.
+pub fn label_folder(request: &LabelRequest) -> Result<LabelSummary> {
+    request.options.validate()?;
+    let photos = super::photo::list_photos(&request.photos)?;
+    let existing = request.out.join("dataset.json");
+    ensure!(
+        request.overwrite || !existing.exists(),
+        "{} already holds a dataset (pass --overwrite to replace it)",
+        request.out.display()
+    );
+    let model = BodyModel::load_named(&request.model)
+        .with_context(|| format!("cannot load the body model {:?}", request.model))?;
+    let finder = PersonFinder::load_default()?;
+    let bar = if request.progress {
+        indicatif::ProgressBar::new(photos.len() as u64).with_style(
+            indicatif::ProgressStyle::with_template(
+                "labelling {bar:40} {pos}/{len} photos [{elapsed_precise} < {eta_precise}]",
+            )?,
+        )
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let summary = label_photos(
+        &photos,
+        &request.out,
+        &model,
+        &finder,
+        &super::photo::read_photo,
+        &request.options,
+        &|n| bar.inc(n),
+    )?;
+    bar.finish_and_clear();
+    Ok(summary)
 }

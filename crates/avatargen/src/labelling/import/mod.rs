@@ -31,7 +31,9 @@ pub mod romp;
 
 use crate::data::labels::{write_dataset_json, Label};
 use crate::io::atomic::write_atomic;
-use crate::labelling::camera_space::{label_from_camera_space, CameraSpaceBody, PixelCamera};
+use crate::labelling::camera_space::{
+    label_from_camera_space, rest_pelvis, CameraSpaceBody, PixelCamera,
+};
 use anyhow::{bail, Context, Result};
 use avatargen_body::rotation::matrix_to_axis_angle_f64;
 use avatargen_body::BodyModel;
@@ -313,20 +315,6 @@ pub fn label_for(person: &Person, model: &BodyModel, betas_dropped: bool) -> Res
         camera: person.camera,
     };
     label_from_camera_space(&body, pelvis)
-}
-
-/// j₀: the shaped rest pelvis of `model` for `betas`.
-pub fn rest_pelvis(model: &BodyModel, betas: &[f32]) -> [f64; 3] {
-    let betas = tch::Tensor::from_slice(betas)
-        .view([1, -1])
-        .to_kind(model.kind())
-        .to_device(model.device());
-    let shaped = model.shaped_vertices(&betas);
-    let joints = model
-        .rest_joints(&betas, &shaped)
-        .to_kind(tch::Kind::Double);
-    let p: Vec<f64> = Vec::try_from(joints.select(1, 0).flatten(0, -1)).expect("3 floats");
-    [p[0], p[1], p[2]]
 }
 
 /// Rotations of `joints` joints from `values`: 3×3 matrices (9 per joint) or
