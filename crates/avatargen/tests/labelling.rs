@@ -363,3 +363,139 @@ mod pipeline {
         assert_eq!(report.entries, 5);
     }
 }
+
+mod synthetic_renders {
+    use super::*;
+    use avatargen::data::labels::read_dataset_json;
+    use avatargen::data::synth::{synthesize, SynthOptions};
+    use avatargen::io::images::read_png;
+    use avatargen::keypoints::person::PersonFinder;
+    use avatargen::labelling::camera_space::{camera_space_from_label, rest_pelvis};
+
+    fn median(mut v: Vec<f64>) -> f64 {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    }
+
+    /// The whole chain on rendered people whose labels are known: BlazePose on the pixels,
+    /// then the fit, against the truth. The camera's intrinsics are the true ones (a photo's
+    /// are assumed; that is a separate error). `AVATARGEN_LABEL_EVAL_COUNT` renders more.
+    #[test]
+    fn blazepose_and_the_fit_recover_rendered_people() {
+        let count: usize = std::env::var("AVATARGEN_LABEL_EVAL_COUNT")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(8);
+        let model = model();
+        let dir = tempfile::tempdir().unwrap();
+        synthesize(&SynthOptions {
+            out: dir.path().to_path_buf(),
+            count,
+            resolution: 256,
+            seed: 404,
+            progress: false,
+            ..SynthOptions::default()
+        })
+        .unwrap();
+        let finder = PersonFinder::load_default().unwrap();
+        let mut truths = Vec::new();
+        let mut targets = Vec::new();
+        for (name, label) in read_dataset_json(&dir.path().join("dataset.json")).unwrap() {
+            let photo = read_png(&dir.path().join(&name)).unwrap();
+            let truth = camera_space_from_label(
+                &label,
+                rest_pelvis(&model, &label.body.betas),
+                photo.width,
+                photo.height,
+            );
+            let Some(person) = finder.find(&photo).unwrap() else {
+                println!("{name}: no person found");
+                continue;
+            };
+            targets.push(FitTargets::from_landmarks(
+                &person.landmarks,
+                &person.world,
+                None,
+                truth.camera,
+            ));
+            truths.push(truth);
+        }
+        assert!(
+            truths.len() + 1 >= count,
+            "BlazePose missed more than one person"
+        );
+        let fits = fit_bodies(&model, &targets, &FitOptions::default(), |_, _| {}).unwrap();
+        let (mut px, mut mm, mut deg) = (Vec::new(), Vec::new(), Vec::new());
+        let mut diag = Vec::new();
+        for (fit, truth) in fits.iter().zip(&truths) {
+            let (a, b) = (
+                camera_joints(&model, &fit.body),
+                camera_joints(&model, truth),
+            );
+            let mapped: Vec<usize> = SMPL_FROM_BLAZEPOSE.iter().map(|e| e.smpl_joint).collect();
+            let e2: f64 = mapped
+                .iter()
+                .map(|&j| {
+                    let (p, q) = (fit.body.camera.project(a[j]), truth.camera.project(b[j]));
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt()
+                })
+                .sum::<f64>()
+                / mapped.len() as f64;
+            px.push(e2);
+            mm.push(1000.0 * mpjpe(&a, &b));
+            // Diagnostics: the mapped joints alone, fit and BlazePose's metric ones, each
+            // about the centroid.
+            let centred = |p: &[[f64; 3]]| -> Vec<[f64; 3]> {
+                let m: [f64; 3] = std::array::from_fn(|c| {
+                    mapped.iter().map(|&j| p[j][c]).sum::<f64>() / mapped.len() as f64
+                });
+                mapped
+                    .iter()
+                    .map(|&j| std::array::from_fn(|c| p[j][c] - m[c]))
+                    .collect()
+            };
+            let dist = |x: &[[f64; 3]], y: &[[f64; 3]]| -> f64 {
+                x.iter()
+                    .zip(y)
+                    .map(|(p, q)| (0..3).map(|c| (p[c] - q[c]).powi(2)).sum::<f64>().sqrt())
+                    .sum::<f64>()
+                    / x.len() as f64
+            };
+            let t = &targets[mm.len() - 1];
+            let blaze: Vec<[f64; 3]> = (0..24).map(|j| t.joints_3d[j].map(|v| v as f64)).collect();
+            diag.push((
+                1000.0 * dist(&centred(&a), &centred(&b)),
+                1000.0 * dist(&centred(&blaze), &centred(&b)),
+            ));
+            deg.push(rotation_angle(fit.body.global_orient, truth.global_orient));
+        }
+        println!(
+            "mapped joints about their centroid: fit median {:.0} mm, BlazePose's metric landmarks median {:.0} mm",
+            median(diag.iter().map(|d| d.0).collect()),
+            median(diag.iter().map(|d| d.1).collect())
+        );
+        let within = |v: &[f64], limit: f64| v.iter().filter(|&&x| x < limit).count();
+        println!(
+            "{} people: 2D joints median {:.2} px (of 256), MPJPE median {:.0} mm (mean {:.0}), root rotation median {:.1}° ({} of {} within 30°)",
+            px.len(),
+            median(px.clone()),
+            median(mm.clone()),
+            mm.iter().sum::<f64>() / mm.len() as f64,
+            median(deg.clone()),
+            within(&deg, 30.0),
+            deg.len()
+        );
+        assert!(median(px.clone()) < 4.0, "2D: {px:?}");
+        // BlazePose's metric landmarks are about 115 mm off on these renders (48 people);
+        // the fit must not add to that.
+        let fit_mapped = median(diag.iter().map(|d| d.0).collect());
+        let blazepose = median(diag.iter().map(|d| d.1).collect());
+        assert!(
+            fit_mapped < 1.1 * blazepose,
+            "fit {fit_mapped} mm, BlazePose {blazepose} mm"
+        );
+        let mean_mm = mm.iter().sum::<f64>() / mm.len() as f64;
+        assert!(mean_mm < 140.0, "MPJPE: {mm:?}");
+        assert!(median(deg.clone()) < 20.0, "root: {deg:?}");
+    }
+}

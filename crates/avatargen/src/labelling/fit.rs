@@ -218,8 +218,10 @@ fn correspondence_weight(smpl_joint: usize) -> f32 {
     }
 }
 
-/// Below this visibility a landmark is not used.
+/// Below this visibility a landmark is hidden: no 2D term, a reduced 3D one.
 pub const MIN_VISIBILITY: f32 = 0.5;
+/// The 3D weight of a hidden joint, relative to a visible one's.
+const HIDDEN_3D_WEIGHT: f32 = 0.3;
 
 impl FitTargets {
     /// Targets from BlazePose's landmarks (image pixels) and world landmarks (metres,
@@ -256,14 +258,19 @@ impl FitTargets {
             ];
             t.joints_3d[j] =
                 std::array::from_fn(|c| ids.iter().map(|&i| world[i][c]).sum::<f32>() / n);
+            // A joint hidden behind the body (the far arm of a side view) still has
+            // BlazePose's estimate, from the whole figure: too rough for its pixel, good
+            // enough for where the limb points, so it keeps a share of the 3D term only.
+            let w = correspondence_weight(j);
+            for c in 0..2 {
+                lo[c] = lo[c].min(t.joints_2d[j][c]);
+                hi[c] = hi[c].max(t.joints_2d[j][c]);
+            }
             if visibility >= MIN_VISIBILITY {
-                let w = visibility * correspondence_weight(j);
-                t.weights_2d[j] = w;
-                t.weights_3d[j] = w;
-                for c in 0..2 {
-                    lo[c] = lo[c].min(t.joints_2d[j][c]);
-                    hi[c] = hi[c].max(t.joints_2d[j][c]);
-                }
+                t.weights_2d[j] = visibility * w;
+                t.weights_3d[j] = visibility * w;
+            } else {
+                t.weights_3d[j] = HIDDEN_3D_WEIGHT * w;
             }
         }
         if lo[0].is_finite() {
@@ -302,9 +309,9 @@ impl Default for FitOptions {
             camera_steps: 60,
             full_steps: 160,
             learning_rate: 0.03,
-            sigma: 0.05,
+            sigma: 0.1,
             joints_2d: 1.0,
-            joints_3d: 1.0,
+            joints_3d: 3.0,
             silhouette: 0.2,
             shape_prior: 2e-4,
             pose_prior: 2e-4,

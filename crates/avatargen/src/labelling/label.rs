@@ -160,30 +160,54 @@ fn required_landmarks() -> BTreeSet<usize> {
     set
 }
 
-/// Why a photo's person is not a whole, visible body, if it is not: the landmarks that are
-/// hidden or outside the frame.
+/// Why a photo's person is not a whole, visible body, if it is not. Every landmark the fit
+/// maps must be inside the frame (and BlazePose must think so: presence). Occlusion counts
+/// when a joint is hidden on both sides at once: one side hidden is a side view, where the
+/// far arm and leg are behind the body, and dropping those would leave the yaw rebalancing
+/// no side views to draw from.
 pub fn partial_body(landmarks: &Landmarks, width: usize, height: usize) -> Option<String> {
-    let mut hidden = Vec::new();
+    let required = required_landmarks();
+    let hidden = |i: usize| landmarks.points[i].visibility < MIN_VISIBILITY;
     let mut outside = Vec::new();
-    for i in required_landmarks() {
+    let mut occluded = Vec::new();
+    for &i in &required {
         let p = landmarks.points[i];
-        if p.x < 0.0 || p.y < 0.0 || p.x >= width as f32 || p.y >= height as f32 {
+        let in_frame = p.x >= 0.0 && p.y >= 0.0 && p.x < width as f32 && p.y < height as f32;
+        if !in_frame || p.presence < MIN_VISIBILITY {
             outside.push(LANDMARK_NAMES[i]);
-        } else if p.visibility < MIN_VISIBILITY {
-            hidden.push(LANDMARK_NAMES[i]);
+        } else if hidden(i) {
+            let partner = mirror_landmark(i);
+            let both = partner.is_some_and(|m| hidden(m)) || partner.is_none();
+            // Name each pair once, by its left member.
+            if both && !LANDMARK_NAMES[i].starts_with("right_") {
+                occluded.push(LANDMARK_NAMES[i].trim_start_matches("left_").to_string());
+            }
         }
     }
     let mut parts = Vec::new();
     if !outside.is_empty() {
         parts.push(format!("outside the frame: {}", outside.join(", ")));
     }
-    if !hidden.is_empty() {
+    if !occluded.is_empty() {
         parts.push(format!(
-            "not visible (visibility < {MIN_VISIBILITY}): {}",
-            hidden.join(", ")
+            "hidden on both sides (visibility < {MIN_VISIBILITY}): {}",
+            occluded.join(", ")
         ));
     }
     (!parts.is_empty()).then(|| format!("partial body, {}", parts.join("; ")))
+}
+
+/// The other side's landmark of a `left_…` / `right_…` one.
+fn mirror_landmark(i: usize) -> Option<usize> {
+    let name = LANDMARK_NAMES[i];
+    let other = if let Some(rest) = name.strip_prefix("left_") {
+        format!("right_{rest}")
+    } else if let Some(rest) = name.strip_prefix("right_") {
+        format!("left_{rest}")
+    } else {
+        return None;
+    };
+    LANDMARK_NAMES.iter().position(|n| *n == other)
 }
 
 /// The camera assumed for a photo: `fov` degrees across its longer side, centred.
