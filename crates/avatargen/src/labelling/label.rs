@@ -177,7 +177,7 @@ pub fn partial_body(landmarks: &Landmarks, width: usize, height: usize) -> Optio
             outside.push(LANDMARK_NAMES[i]);
         } else if hidden(i) {
             let partner = mirror_landmark(i);
-            let both = partner.is_some_and(|m| hidden(m)) || partner.is_none();
+            let both = partner.is_none_or(&hidden);
             // Name each pair once, by its left member.
             if both && !LANDMARK_NAMES[i].starts_with("right_") {
                 occluded.push(LANDMARK_NAMES[i].trim_start_matches("left_").to_string());
