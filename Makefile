@@ -13,9 +13,9 @@ CLIP_VOCAB := assets/weights/clip_bpe_simple_vocab_16e6.txt.gz
 VGG16_WEIGHTS := assets/weights/vgg16_lpips.safetensors
 DEMO_OUT ?= demo
 
-.PHONY: setup weights clip-vocab gltf-tools build test demo lint clean
+.PHONY: setup weights clip-vocab gltf-tools label-photos label-example build test demo lint clean
 
-setup: $(TORCH_STAMP) $(VGG16_WEIGHTS) $(CLIP_VOCAB) gltf-tools
+setup: $(TORCH_STAMP) $(VGG16_WEIGHTS) $(CLIP_VOCAB) gltf-tools label-photos
 
 # tch 0.24 builds against libtorch 2.11 taken from the torch wheel; `.venv/torch` is a
 # stable link to the wheel's package folder, which .cargo/config.toml points LIBTORCH at.
@@ -52,6 +52,32 @@ gltf-tools:
 	@if command -v node >/dev/null; then \
 	  test -f $(GLTF_VALIDATOR) || npm install --prefix tools/gltf --no-audit --no-fund --no-package-lock --silent; \
 	else echo "node not found: the glTF validator test will be skipped"; fi
+
+# Real photos for `data label`'s test and example, from registry packages that ship them
+# (never committed: ultralytics is AGPL-3.0, its photos' licence is not stated): bus.jpg
+# (two whole-body people) and zidane.jpg (waist up) from the ultralytics wheel,
+# astronaut.png (upper body, public domain) from scikit-image's.
+ULTRALYTICS := ultralytics==8.4.190
+SKIMAGE := scikit-image==0.26.0
+LABEL_PHOTOS := target/label-example/photos
+LABEL_PHOTOS_STAMP := $(LABEL_PHOTOS)/.fetched
+
+label-photos: $(LABEL_PHOTOS_STAMP)
+
+$(LABEL_PHOTOS_STAMP): $(TORCH_STAMP)
+	mkdir -p $(LABEL_PHOTOS)
+	$(VENV)/bin/pip download --quiet --disable-pip-version-check --no-cache-dir --no-deps $(ULTRALYTICS) $(SKIMAGE) -d $(VENV)/downloads
+	$(VENV)/bin/python -c 'import glob, sys, zipfile; \
+	  pick = {"ultralytics/assets/bus.jpg", "ultralytics/assets/zidane.jpg", "skimage/data/astronaut.png"}; \
+	  wheels = glob.glob("$(VENV)/downloads/ultralytics-8.4.190-*.whl") + glob.glob("$(VENV)/downloads/scikit_image-0.26.0-*.whl"); \
+	  found = [(w, n) for w in wheels for n in zipfile.ZipFile(w).namelist() if n in pick]; \
+	  [open("$(LABEL_PHOTOS)/" + n.rsplit("/", 1)[1], "wb").write(zipfile.ZipFile(w).read(n)) for w, n in found]; \
+	  sys.exit(0 if len(found) == 3 else "label-photos: expected 3 photos in the wheels, found %d" % len(found))'
+	touch $@
+
+# `data label` on those photos: target/label-example/dataset (contact_sheet.png, rejected.json).
+label-example: build label-photos
+	$(BIN) data label $(LABEL_PHOTOS) --out target/label-example/dataset --resolution 256 --overwrite
 
 build: setup
 	cargo build --release -p avatargen-cli

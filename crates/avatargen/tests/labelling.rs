@@ -499,3 +499,84 @@ mod synthetic_renders {
         assert!(median(deg.clone()) < 20.0, "root: {deg:?}");
     }
 }
+
+mod real_photos {
+    use super::*;
+    use avatargen::data::labels::read_dataset_json;
+    use avatargen::io::images::read_png;
+    use avatargen::labelling::label::{label_folder, LabelOptions, LabelRequest};
+    use avatargen_geometry::raster::silhouette;
+    use std::path::PathBuf;
+
+    /// Photos that `make label-photos` (part of `make setup`) takes from registry wheels.
+    fn photos() -> Option<PathBuf> {
+        let dir =
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/label-example/photos");
+        dir.join("bus.jpg").exists().then_some(dir)
+    }
+
+    #[test]
+    fn whole_bodies_are_labelled_and_partial_ones_rejected() {
+        let Some(dir) = photos() else {
+            println!("skipped: no real photos (run `make label-photos`)");
+            return;
+        };
+        let out = tempfile::tempdir().unwrap();
+        let summary = label_folder(&LabelRequest {
+            photos: dir,
+            out: out.path().to_path_buf(),
+            model: "default".into(),
+            overwrite: false,
+            options: LabelOptions {
+                resolution: 128,
+                ..LabelOptions::default()
+            },
+            progress: false,
+        })
+        .unwrap();
+        println!("{summary:?}");
+        assert_eq!((summary.photos, summary.labelled), (3, 1), "{summary:?}");
+        let rejected = std::fs::read_to_string(out.path().join("rejected.json")).unwrap();
+        let rejected: Vec<serde_json::Value> = serde_json::from_str(&rejected).unwrap();
+        let reason = |file: &str| -> String {
+            rejected
+                .iter()
+                .find(|r| r["file"].as_str().unwrap().ends_with(file))
+                .map(|r| r["reason"].as_str().unwrap().to_string())
+                .unwrap_or_default()
+        };
+        // Waist up: the legs are out of the frame.
+        assert!(
+            reason("zidane.jpg").contains("outside the frame"),
+            "{rejected:?}"
+        );
+        assert!(reason("zidane.jpg").contains("ankle"), "{rejected:?}");
+        assert!(
+            reason("astronaut.png").starts_with("partial body"),
+            "{rejected:?}"
+        );
+        // The bus photo's person: the label's body lies on the person left in the image.
+        let entries = read_dataset_json(&out.path().join("dataset.json")).unwrap();
+        let (name, label) = &entries[0];
+        assert_eq!(name, "images/bus.png");
+        let image = read_png(&out.path().join(name)).unwrap();
+        let model = model();
+        let params = BodyParams::from_poses(
+            std::slice::from_ref(&label.body),
+            model.num_betas(),
+            Device::Cpu,
+            Kind::Float,
+        );
+        let mesh = model.mesh(&model.forward(&params).vertices, 0).unwrap();
+        let body = silhouette(&mesh, &label.camera(), 128, 128, 1).unwrap();
+        let on_person = body
+            .iter()
+            .zip(image.data.chunks(3))
+            .filter(|(b, p)| **b > 127 && p.iter().any(|&c| c < 245))
+            .count();
+        let total = body.iter().filter(|b| **b > 127).count();
+        let covered = on_person as f64 / total as f64;
+        println!("bus.jpg: {covered:.3} of the body on the person");
+        assert!(covered > 0.85, "{covered}");
+    }
+}

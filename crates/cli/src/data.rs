@@ -147,16 +147,21 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 progress: true,
             })?;
             println!(
-                "labelled {} of {} photos in {:.1} s ({:.2} photos/s); {} rejected (see {}); median joint error {:.1} px ({:.1}% of the person's size)",
+                "labelled {} of {} photos in {:.1} s ({:.2} photos/s); {} rejected (see {})",
                 summary.labelled,
                 summary.photos,
                 summary.seconds,
                 summary.photos_per_second,
                 summary.rejected,
                 out.join("rejected.json").display(),
-                summary.median_reprojection_px,
-                100.0 * summary.median_reprojection_relative,
             );
+            if summary.labelled > 0 {
+                println!(
+                    "median joint error {:.1} px ({:.1}% of the person's size)",
+                    summary.median_reprojection_px,
+                    100.0 * summary.median_reprojection_relative
+                );
+            }
             if summary.labelled == 0 {
                 bail!(
                     "no photo could be labelled (reasons in {})",
