@@ -116,6 +116,7 @@ fn run(
         images: images.to_path_buf(),
         out: out.to_path_buf(),
         model: model.to_string_lossy().to_string(),
+        resolution: None,
     })
 }
 
@@ -155,6 +156,51 @@ fn pare_per_image_pickle_round_trips_through_the_label() {
         &want,
         0.05,
     );
+}
+
+#[test]
+fn a_cropped_import_moves_every_joint_by_one_crop() {
+    let dir = tempfile::tempdir().unwrap();
+    let (images, model_path) = setup(dir.path());
+    let full = dir.path().join("full");
+    run(
+        Tool::Pare,
+        fixtures().join("pare_results"),
+        &images,
+        &full,
+        &model_path,
+    )
+    .unwrap();
+    let cropped = dir.path().join("cropped");
+    let summary = import(&ImportRequest {
+        tool: Tool::Pare,
+        from: fixtures().join("pare_results"),
+        images: images.clone(),
+        out: cropped.clone(),
+        model: model_path.to_string_lossy().to_string(),
+        resolution: Some(128),
+    })
+    .unwrap();
+    assert_eq!(summary.imported, 1);
+    let image = image::open(cropped.join("images/img_a.png")).unwrap();
+    assert_eq!((image.width(), image.height()), (128, 128));
+    let model = BodyModel::load(&model_path).unwrap();
+    let before = label_pixels(&full, &model, "images/img_a.png", 640, 480);
+    let after = label_pixels(&cropped, &model, "images/img_a.png", 128, 128);
+    // One scale and one corner take every joint from the photo into the crop.
+    let scale = (after[1][0] - after[0][0]) / (before[1][0] - before[0][0]);
+    let corner = [
+        before[0][0] - after[0][0] / scale,
+        before[0][1] - after[0][1] / scale,
+    ];
+    let predicted: Vec<[f64; 2]> = before
+        .iter()
+        .map(|p| [(p[0] - corner[0]) * scale, (p[1] - corner[1]) * scale])
+        .collect();
+    assert_close(&after, &predicted, 1e-2);
+    assert!(after
+        .iter()
+        .all(|p| p.iter().all(|&v| (0.0..128.0).contains(&v))));
 }
 
 #[test]
@@ -247,6 +293,7 @@ fn the_default_body_drops_smpl_betas() {
         images,
         out: out.clone(),
         model: "default".into(),
+        resolution: None,
     })
     .unwrap();
     assert!(summary.betas_dropped);

@@ -115,6 +115,11 @@ pub enum DataCommand {
         /// `default` (betas are dropped) or the SMPL-format .npz the estimator used.
         #[arg(long, default_value = "default")]
         model: String,
+        /// Crop each photo around its body to this square size (as `data label` aligns,
+        /// the intrinsics following), ready to train; without it the photos are linked as
+        /// they are.
+        #[arg(long)]
+        resolution: Option<usize>,
     },
 }
 
@@ -254,6 +259,7 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 images,
                 out,
                 model,
+                resolution,
             })?;
             for r in &summary.rejected {
                 eprintln!("skipped {}: {}", r.file, r.reason);

@@ -3,10 +3,15 @@
 //! replaced from the person mask. The crop's corner and side are whole pixels, so the
 //! camera's intrinsics follow it exactly ([`super::camera_space::PixelCamera::cropped`]).
 
+use super::camera_space::{label_from_camera_space, rest_pelvis, CameraSpaceBody};
+use crate::data::labels::Label;
 use crate::io::images::RgbImage;
 use crate::keypoints::person::Mask;
-use anyhow::{ensure, Result};
+use anyhow::{ensure, Context, Result};
+use avatargen_body::tensors::tensor_to_vec_f32;
+use avatargen_body::{BodyModel, BodyParams, BodyPose};
 use image::imageops::{resize, FilterType};
+use tch::{Device, Kind};
 
 /// Fraction of the crop's side the body's larger extent fills: the middle of the
 /// synthetic data's 80–94% (`data/synth/camera_sampler.rs`), so labelled photos frame
@@ -117,6 +122,45 @@ pub fn crop_photo(
         FilterType::Lanczos3,
     );
     RgbImage::new(resolution, resolution, out.into_raw())
+}
+
+/// A photo aligned around a body seen by its camera: the crop framing the body's projected
+/// mesh, cut and resized, and the label that renders the body there.
+pub fn align_to_body(
+    model: &BodyModel,
+    photo: &RgbImage,
+    mask: Option<&Mask>,
+    body: &CameraSpaceBody,
+    fill: f64,
+    background: Background,
+    resolution: usize,
+) -> Result<(RgbImage, Label)> {
+    let pose = BodyPose {
+        scale: body.scale as f32,
+        transl: body.transl.map(|v| v as f32),
+        global_orient: body.global_orient.map(|v| v as f32),
+        body_pose: body.body_pose.clone(),
+        betas: body.betas.clone(),
+    };
+    let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
+    let vertices = tensor_to_vec_f32(&model.forward(&params).vertices);
+    let projected: Vec<[f64; 2]> = vertices
+        .chunks(3)
+        .map(|v| body.camera.project([v[0] as f64, v[1] as f64, v[2] as f64]))
+        .collect();
+    let crop = crop_around(&projected, fill).context("the body projects to nothing")?;
+    let image = crop_photo(photo, mask, crop, background, resolution)?;
+    let mut cropped = body.clone();
+    cropped.camera = body.camera.cropped(
+        crop.x0 as f64,
+        crop.y0 as f64,
+        crop.side as f64,
+        crop.side as f64,
+        resolution,
+        resolution,
+    );
+    let label = label_from_camera_space(&cropped, rest_pelvis(model, &body.betas))?;
+    Ok((image, label))
 }
 
 #[cfg(test)]

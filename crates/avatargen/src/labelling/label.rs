@@ -6,8 +6,8 @@
 //! size runs in bounded memory: finding runs on every thread, the fit batched over the
 //! chunk.
 
-use super::align::{crop_around, crop_photo, Background, Crop, BODY_FILL};
-use super::camera_space::{label_from_camera_space, rest_pelvis, PixelCamera};
+use super::align::{align_to_body, Background, BODY_FILL};
+use super::camera_space::PixelCamera;
 use super::fit::{fit_bodies, FitOptions, FitTargets, MaskField, MIN_VISIBILITY};
 use crate::data::labels::{write_dataset_json, Label};
 use crate::io::atomic::write_atomic;
@@ -16,8 +16,7 @@ use crate::keypoints::blazepose::{Landmarks, BODY_LANDMARKS, LANDMARK_NAMES};
 use crate::keypoints::joint_map::{LandmarkSource, SMPL_FROM_BLAZEPOSE};
 use crate::keypoints::person::{Mask, PersonFinder};
 use anyhow::{ensure, Context, Result};
-use avatargen_body::tensors::tensor_to_vec_f32;
-use avatargen_body::{BodyModel, BodyParams, BodyPose};
+use avatargen_body::{BodyModel, BodyParams};
 use avatargen_geometry::raster::{shade_lambert, silhouette, LambertOptions};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -321,7 +320,17 @@ pub fn label_photos(
                 });
                 continue;
             }
-            let aligned = align(model, &candidate, &fit.body, options)?;
+            let (image, label) = align_to_body(
+                model,
+                &candidate.photo,
+                candidate.observation.mask.as_ref(),
+                &fit.body,
+                options.fill,
+                options.background,
+                options.resolution,
+            )
+            .with_context(|| format!("aligning {}", candidate.file))?;
+            let aligned = Aligned { image, label };
             let image_name = format!("images/{}.png", candidate.name);
             write_png(&out.join(&image_name), &aligned.image)?;
             if tiles.len() < options.sheet_tiles {
@@ -429,49 +438,6 @@ fn fit_targets(c: &Candidate, options: &LabelOptions) -> Result<FitTargets> {
 struct Aligned {
     image: RgbImage,
     label: Label,
-}
-
-fn align(
-    model: &BodyModel,
-    c: &Candidate,
-    body: &super::camera_space::CameraSpaceBody,
-    options: &LabelOptions,
-) -> Result<Aligned> {
-    // The fitted mesh in the camera's frame, projected: its box is what the crop frames.
-    let pose = BodyPose {
-        scale: 1.0,
-        transl: body.transl.map(|v| v as f32),
-        global_orient: body.global_orient.map(|v| v as f32),
-        body_pose: body.body_pose.clone(),
-        betas: body.betas.clone(),
-    };
-    let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
-    let output = model.forward(&params);
-    let vertices = tensor_to_vec_f32(&output.vertices);
-    let projected: Vec<[f64; 2]> = vertices
-        .chunks(3)
-        .map(|v| body.camera.project([v[0] as f64, v[1] as f64, v[2] as f64]))
-        .collect();
-    let crop: Crop = crop_around(&projected, options.fill)
-        .with_context(|| format!("{}: the fitted body projects to nothing", c.name))?;
-    let image = crop_photo(
-        &c.photo,
-        c.observation.mask.as_ref(),
-        crop,
-        options.background,
-        options.resolution,
-    )?;
-    let mut cropped = body.clone();
-    cropped.camera = body.camera.cropped(
-        crop.x0 as f64,
-        crop.y0 as f64,
-        crop.side as f64,
-        crop.side as f64,
-        options.resolution,
-        options.resolution,
-    );
-    let label = label_from_camera_space(&cropped, rest_pelvis(model, &body.betas))?;
-    Ok(Aligned { image, label })
 }
 
 /// The aligned photo with the fitted body drawn over it, `side`² pixels.

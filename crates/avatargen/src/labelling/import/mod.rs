@@ -31,9 +31,12 @@ pub mod romp;
 
 use crate::data::labels::{write_dataset_json, Label};
 use crate::io::atomic::write_atomic;
+use crate::io::images::write_png;
+use crate::labelling::align::{align_to_body, Background, BODY_FILL};
 use crate::labelling::camera_space::{
     label_from_camera_space, rest_pelvis, CameraSpaceBody, PixelCamera,
 };
+use crate::labelling::photo::read_photo;
 use anyhow::{bail, Context, Result};
 use avatargen_body::rotation::matrix_to_axis_angle_f64;
 use avatargen_body::BodyModel;
@@ -86,6 +89,9 @@ pub struct ImportRequest {
     pub out: PathBuf,
     /// `default` or an SMPL-format `.npz` (the SMPL the tool used).
     pub model: String,
+    /// Crop each photo around its body (as `data label` aligns) to this square size, the
+    /// intrinsics following; `None` keeps the photos as they are.
+    pub resolution: Option<usize>,
 }
 
 /// An image left out and why.
@@ -256,6 +262,39 @@ pub fn import(request: &ImportRequest) -> Result<ImportSummary> {
         if people.len() > 1 {
             several_people += 1;
         }
+        let source = request.images.join(&name);
+        if let Some(resolution) = request.resolution {
+            let body = camera_space_body(&person, &model, betas_dropped);
+            let aligned = read_photo(&source).and_then(|photo| {
+                align_to_body(
+                    &model,
+                    &photo,
+                    None,
+                    &body,
+                    BODY_FILL,
+                    Background::Keep,
+                    resolution,
+                )
+            });
+            match aligned {
+                Ok((image, label)) => {
+                    let file = format!(
+                        "images/{}.png",
+                        Path::new(&name).with_extension("").display()
+                    );
+                    let target = request.out.join(&file);
+                    if let Some(parent) = target.parent() {
+                        std::fs::create_dir_all(parent)
+                            .with_context(|| format!("cannot create {}", parent.display()))?;
+                    }
+                    write_png(&target, &image)?;
+                    *sizes.entry((resolution, resolution)).or_insert(0) += 1;
+                    entries.push((file, label));
+                }
+                Err(e) => rejected.push(reject(format!("{e:#}"))),
+            }
+            continue;
+        }
         let label = match label_for(&person, &model, betas_dropped) {
             Ok(l) => l,
             Err(e) => {
@@ -263,7 +302,6 @@ pub fn import(request: &ImportRequest) -> Result<ImportSummary> {
                 continue;
             }
         };
-        let source = request.images.join(&name);
         let target = images_out.join(&name);
         if target.exists() {
             std::fs::remove_file(&target)
@@ -294,6 +332,16 @@ pub fn import(request: &ImportRequest) -> Result<ImportSummary> {
 
 /// The label of one person for `model` (see the module documentation for the betas).
 pub fn label_for(person: &Person, model: &BodyModel, betas_dropped: bool) -> Result<Label> {
+    let body = camera_space_body(person, model, betas_dropped);
+    label_from_camera_space(&body, rest_pelvis(model, &body.betas))
+}
+
+/// One person in the camera's frame, for `model`.
+pub fn camera_space_body(
+    person: &Person,
+    model: &BodyModel,
+    betas_dropped: bool,
+) -> CameraSpaceBody {
     let betas = if betas_dropped {
         vec![0.0; person.betas.len().max(10)]
     } else {
@@ -306,15 +354,14 @@ pub fn label_for(person: &Person, model: &BodyModel, betas_dropped: bool) -> Res
             *t += SMPL_MEAN_PELVIS[i] - pelvis[i];
         }
     }
-    let body = CameraSpaceBody {
+    CameraSpaceBody {
         global_orient: person.global_orient,
         body_pose: person.body_pose.clone(),
         betas,
         transl,
         scale: 1.0,
         camera: person.camera,
-    };
-    label_from_camera_space(&body, pelvis)
+    }
 }
 
 /// Rotations of `joints` joints from `values`: 3×3 matrices (9 per joint) or
