@@ -252,6 +252,7 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             images,
             out,
             model,
+            resolution,
         } => {
             let summary = import(&ImportRequest {
                 tool,
