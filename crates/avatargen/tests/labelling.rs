@@ -424,7 +424,13 @@ mod synthetic_renders {
             truths.len() + 1 >= count,
             "BlazePose missed more than one person"
         );
+        let started = std::time::Instant::now();
         let fits = fit_bodies(&model, &targets, &FitOptions::default(), |_, _| {}).unwrap();
+        println!(
+            "fit of {} people: {:.2} s",
+            targets.len(),
+            started.elapsed().as_secs_f64()
+        );
         let (mut px, mut mm, mut deg) = (Vec::new(), Vec::new(), Vec::new());
         let mut diag = Vec::new();
         for (fit, truth) in fits.iter().zip(&truths) {
