@@ -7,7 +7,7 @@ use avatargen::labelling::fit::{fit_bodies, squared_distance_transform, FitOptio
 use avatargen_body::rotation::axis_angle_to_matrix_f64;
 use avatargen_body::skeleton::NUM_JOINTS;
 use avatargen_body::tensors::tensor_to_vec_f32;
-use avatargen_body::{BodyModel, BodyParams, BodyPose};
+use avatargen_body::{BodyModel, BodyParams};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind};
@@ -16,16 +16,40 @@ fn model() -> BodyModel {
     BodyModel::load_named("default").unwrap()
 }
 
+/// The fraction of a label's body silhouette that falls on the person left in an aligned
+/// image (any pixel that is not the white background).
+fn body_on_person(
+    model: &BodyModel,
+    label: &avatargen::data::labels::Label,
+    image: &avatargen::io::images::RgbImage,
+) -> f64 {
+    let params = BodyParams::from_poses(
+        std::slice::from_ref(&label.body),
+        model.num_betas(),
+        Device::Cpu,
+        Kind::Float,
+    );
+    let mesh = model.mesh(&model.forward(&params).vertices, 0).unwrap();
+    let body = avatargen_geometry::raster::silhouette(
+        &mesh,
+        &label.camera(),
+        image.width,
+        image.height,
+        1,
+    )
+    .unwrap();
+    let on_person = body
+        .iter()
+        .zip(image.data.chunks(3))
+        .filter(|(b, p)| **b > 127 && p.iter().any(|&c| c < 245))
+        .count();
+    on_person as f64 / body.iter().filter(|b| **b > 127).count() as f64
+}
+
 /// Camera-space joints (24 × 3) of a camera-space body.
 fn camera_joints(model: &BodyModel, body: &CameraSpaceBody) -> Vec<[f64; 3]> {
-    let pose = BodyPose {
-        scale: body.scale as f32,
-        transl: body.transl.map(|v| v as f32),
-        global_orient: body.global_orient.map(|v| v as f32),
-        body_pose: body.body_pose.clone(),
-        betas: body.betas.clone(),
-    };
-    let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
+    let params =
+        BodyParams::from_poses(&[body.pose()], model.num_betas(), Device::Cpu, Kind::Float);
     let joints = tensor_to_vec_f32(&model.forward(&params).joints);
     joints
         .chunks(3)
@@ -179,7 +203,6 @@ mod pipeline {
     use avatargen::keypoints::person::Mask;
     use avatargen::labelling::camera_space::{camera_space_from_label, rest_pelvis};
     use avatargen::labelling::label::{label_photos, FindPerson, LabelOptions, Observation};
-    use avatargen_geometry::raster::silhouette;
     use std::collections::HashMap;
     use std::path::{Path, PathBuf};
 
@@ -323,26 +346,7 @@ mod pipeline {
         for (name, label) in read_dataset_json(&out.path().join("dataset.json")).unwrap() {
             let image = read_png(&out.path().join(&name)).unwrap();
             assert_eq!((image.width, image.height), (128, 128));
-            let params = BodyParams::from_poses(
-                std::slice::from_ref(&label.body),
-                model.num_betas(),
-                Device::Cpu,
-                Kind::Float,
-            );
-            let mesh = model.mesh(&model.forward(&params).vertices, 0).unwrap();
-            let body = silhouette(&mesh, &label.camera(), 128, 128, 1).unwrap();
-            let person: Vec<bool> = image
-                .data
-                .chunks(3)
-                .map(|p| p.iter().any(|&c| c < 245))
-                .collect();
-            let inside = body
-                .iter()
-                .zip(&person)
-                .filter(|(b, p)| **b > 127 && **p)
-                .count();
-            let total = body.iter().filter(|b| **b > 127).count();
-            let covered = inside as f64 / total as f64;
+            let covered = body_on_person(&model, &label, &image);
             println!(
                 "{name}: {:.3} of the body's pixels are on the person",
                 covered
@@ -511,7 +515,6 @@ mod real_photos {
     use avatargen::data::labels::read_dataset_json;
     use avatargen::io::images::read_png;
     use avatargen::labelling::label::{label_folder, LabelOptions, LabelRequest};
-    use avatargen_geometry::raster::silhouette;
     use std::path::PathBuf;
 
     /// Photos that `make label-photos` (part of `make setup`) takes from registry wheels.
@@ -566,22 +569,7 @@ mod real_photos {
         let (name, label) = &entries[0];
         assert_eq!(name, "images/bus.png");
         let image = read_png(&out.path().join(name)).unwrap();
-        let model = model();
-        let params = BodyParams::from_poses(
-            std::slice::from_ref(&label.body),
-            model.num_betas(),
-            Device::Cpu,
-            Kind::Float,
-        );
-        let mesh = model.mesh(&model.forward(&params).vertices, 0).unwrap();
-        let body = silhouette(&mesh, &label.camera(), 128, 128, 1).unwrap();
-        let on_person = body
-            .iter()
-            .zip(image.data.chunks(3))
-            .filter(|(b, p)| **b > 127 && p.iter().any(|&c| c < 245))
-            .count();
-        let total = body.iter().filter(|b| **b > 127).count();
-        let covered = on_person as f64 / total as f64;
+        let covered = body_on_person(&model(), label, &image);
         println!("bus.jpg: {covered:.3} of the body on the person");
         assert!(covered > 0.85, "{covered}");
     }

@@ -212,12 +212,7 @@ impl std::fmt::Debug for PoseLandmarker {
 impl PoseLandmarker {
     /// The bundled model, `assets/keypoints/pose_landmark_full.onnx`.
     pub fn default_path() -> Result<PathBuf> {
-        avatargen_body::assets::asset_path(MODEL_ASSET).map_err(|e| {
-            anyhow::anyhow!(
-                "{e}. The file is committed in the repository (assets/keypoints/); \
-                 tools/convert_blazepose.py regenerates it (see tools/README.md)"
-            )
-        })
+        super::network::bundled_path(MODEL_ASSET)
     }
 
     /// Loads the bundled model.
@@ -253,18 +248,6 @@ impl PoseLandmarker {
     }
 
     fn build(path: &Path, outputs: &[&str]) -> Result<Self> {
-        ensure!(path.is_file(), "no such file");
-        let model = tract_onnx::onnx()
-            .model_for_path(path)
-            .map_err(|e| anyhow::anyhow!("not a readable ONNX model: {e}"))?
-            .with_input_fact(0, f32::fact([1, INPUT_SIZE, INPUT_SIZE, 3]).into())
-            .map_err(|e| anyhow::anyhow!("input 0 is not a 1×256×256×3 float image: {e}"))?
-            .with_outputs_by_name(outputs.iter().copied())
-            .map_err(|e| anyhow::anyhow!("outputs: {e}"))?
-            .into_optimized()
-            .map_err(|e| anyhow::anyhow!("cannot type or optimise the network: {e}"))?
-            .into_runnable()
-            .map_err(|e| anyhow::anyhow!("cannot plan the network: {e}"))?;
         let expected = [
             vec![1, NETWORK_LANDMARKS * VALUES_PER_LANDMARK],
             vec![1, 1],
@@ -272,18 +255,8 @@ impl PoseLandmarker {
             vec![1, NETWORK_LANDMARKS * 3],
             vec![1, INPUT_SIZE, INPUT_SIZE, 1],
         ];
-        for (ix, (name, shape)) in outputs.iter().zip(&expected).enumerate() {
-            let fact = model
-                .model()
-                .output_fact(ix)
-                .map_err(|e| anyhow::anyhow!("output {name}: {e}"))?;
-            let got: Option<Vec<usize>> = fact.shape.as_concrete().map(|s| s.to_vec());
-            ensure!(
-                got.as_ref() == Some(shape),
-                "output `{name}` has shape {:?}, expected {shape:?}",
-                fact.shape
-            );
-        }
+        let named: Vec<(&str, Vec<usize>)> = outputs.iter().copied().zip(expected).collect();
+        let model = super::network::load(path, INPUT_SIZE, &named)?;
         Ok(PoseLandmarker {
             model,
             path: path.to_path_buf(),

@@ -228,12 +228,7 @@ impl std::fmt::Debug for PoseDetector {
 impl PoseDetector {
     /// The bundled model, `assets/keypoints/pose_detection.onnx`.
     pub fn default_path() -> Result<PathBuf> {
-        avatargen_body::assets::asset_path(DETECTOR_ASSET).map_err(|e| {
-            anyhow::anyhow!(
-                "{e}. The file is committed in the repository (assets/keypoints/); \
-                 tools/convert_blazepose.py regenerates it (see tools/README.md)"
-            )
-        })
+        super::network::bundled_path(DETECTOR_ASSET)
     }
 
     /// Loads the bundled model.
@@ -253,39 +248,14 @@ impl PoseDetector {
     }
 
     fn build(path: &Path) -> Result<Self> {
-        ensure!(path.is_file(), "no such file");
-        let size = DETECTOR_INPUT_SIZE;
-        let model = tract_onnx::onnx()
-            .model_for_path(path)
-            .map_err(|e| anyhow::anyhow!("not a readable ONNX model: {e}"))?
-            .with_input_fact(0, f32::fact([1, size, size, 3]).into())
-            .map_err(|e| anyhow::anyhow!("input 0 is not a 1×224×224×3 float image: {e}"))?
-            .with_outputs_by_name([REGRESSORS_OUTPUT, SCORES_OUTPUT])
-            .map_err(|e| anyhow::anyhow!("outputs: {e}"))?
-            .into_optimized()
-            .map_err(|e| anyhow::anyhow!("cannot type or optimise the network: {e}"))?
-            .into_runnable()
-            .map_err(|e| anyhow::anyhow!("cannot plan the network: {e}"))?;
-        let expected = [
-            vec![1, ANCHOR_COUNT, COORDS_PER_ANCHOR],
-            vec![1, ANCHOR_COUNT, 1],
-        ];
-        for (ix, (name, shape)) in [REGRESSORS_OUTPUT, SCORES_OUTPUT]
-            .iter()
-            .zip(&expected)
-            .enumerate()
-        {
-            let fact = model
-                .model()
-                .output_fact(ix)
-                .map_err(|e| anyhow::anyhow!("output {name}: {e}"))?;
-            let got: Option<Vec<usize>> = fact.shape.as_concrete().map(|s| s.to_vec());
-            ensure!(
-                got.as_ref() == Some(shape),
-                "output `{name}` has shape {:?}, expected {shape:?}",
-                fact.shape
-            );
-        }
+        let model = super::network::load(
+            path,
+            DETECTOR_INPUT_SIZE,
+            &[
+                (REGRESSORS_OUTPUT, vec![1, ANCHOR_COUNT, COORDS_PER_ANCHOR]),
+                (SCORES_OUTPUT, vec![1, ANCHOR_COUNT, 1]),
+            ],
+        )?;
         Ok(PoseDetector {
             model,
             path: path.to_path_buf(),

@@ -8,6 +8,7 @@
 //!   around the person it finds;
 //! - [`person`]: the two together, finding the person in a photo: landmarks in pixels and
 //!   metres and a person mask (MediaPipe's `PoseLandmarkCpu` on one image);
+//! - [`network`]: where the bundled networks are and how tract loads them;
 //! - [`joint_map`]: the one map from its 33 landmarks to SMPL's joints;
 //! - [`pck`]: PCKh@0.5 as ENARF-GAN measures pose control, against the conditioning
 //!   body's projected joints, and the square that frames a person from those joints.
@@ -15,6 +16,7 @@
 pub mod blazepose;
 pub mod detector;
 pub mod joint_map;
+pub mod network;
 pub mod pck;
 pub mod person;
 

@@ -9,7 +9,7 @@ use crate::io::images::RgbImage;
 use crate::keypoints::person::Mask;
 use anyhow::{ensure, Context, Result};
 use avatargen_body::tensors::tensor_to_vec_f32;
-use avatargen_body::{BodyModel, BodyParams, BodyPose};
+use avatargen_body::{BodyModel, BodyParams};
 use image::imageops::{resize, FilterType};
 use tch::{Device, Kind};
 
@@ -135,14 +135,8 @@ pub fn align_to_body(
     background: Background,
     resolution: usize,
 ) -> Result<(RgbImage, Label)> {
-    let pose = BodyPose {
-        scale: body.scale as f32,
-        transl: body.transl.map(|v| v as f32),
-        global_orient: body.global_orient.map(|v| v as f32),
-        body_pose: body.body_pose.clone(),
-        betas: body.betas.clone(),
-    };
-    let params = BodyParams::from_poses(&[pose], model.num_betas(), Device::Cpu, Kind::Float);
+    let params =
+        BodyParams::from_poses(&[body.pose()], model.num_betas(), Device::Cpu, Kind::Float);
     let vertices = tensor_to_vec_f32(&model.forward(&params).vertices);
     let projected: Vec<[f64; 2]> = vertices
         .chunks(3)

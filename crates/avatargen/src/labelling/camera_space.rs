@@ -95,6 +95,20 @@ pub struct CameraSpaceBody {
     pub camera: PixelCamera,
 }
 
+impl CameraSpaceBody {
+    /// The body as a pose record in the camera's frame (its root rotation and translation
+    /// camera-relative): posing it gives camera-space vertices and joints.
+    pub fn pose(&self) -> BodyPose {
+        BodyPose {
+            scale: self.scale as f32,
+            transl: self.transl.map(|v| v as f32),
+            global_orient: self.global_orient.map(|v| v as f32),
+            body_pose: self.body_pose.clone(),
+            betas: self.betas.clone(),
+        }
+    }
+}
+
 /// The dataset label that renders `body` exactly as its camera sees it; `rest_pelvis` is
 /// j₀, the shaped rest pelvis of the body model the label is for (it depends on the betas).
 pub fn label_from_camera_space(body: &CameraSpaceBody, rest_pelvis: [f64; 3]) -> Result<Label> {
