@@ -43,9 +43,11 @@ use avatargen_body::BodyModel;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// SMPL's (neutral) rest pelvis at zero shape, metres: the offset of the default-body
-/// import (see the module documentation).
-pub const SMPL_MEAN_PELVIS: [f64; 3] = [-0.0018, -0.2233, 0.0282];
+/// SMPL's rest pelvis at zero shape (its joint regressor on the template), metres: the
+/// offset of the default-body import (see the module documentation). The same figure
+/// appears, to all eight digits, as the mean-shape root offset in several independent
+/// public codebases built on SMPL; no SMPL file ships here to recompute it.
+pub const SMPL_MEAN_PELVIS: [f64; 3] = [-0.00179506, -0.22333345, 0.02821913];
 
 /// The estimator whose output is read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
