@@ -139,6 +139,15 @@ impl Value {
 
 /// Reads a pickle file (plain, joblib, or joblib compressed with zlib or gzip).
 pub fn read_pickle_file(path: &Path) -> Result<Value> {
+    let size = std::fs::metadata(path)
+        .with_context(|| format!("cannot read {}", path.display()))?
+        .len();
+    if size > MAX_INFLATED {
+        bail!(
+            "{}: {size} bytes, more than the {MAX_INFLATED} an estimator's output may have",
+            path.display()
+        );
+    }
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     read_pickle_bytes(&bytes).with_context(|| format!("{}: not a readable pickle", path.display()))
 }
