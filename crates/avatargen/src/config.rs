@@ -242,6 +242,49 @@ impl Default for TrainConfig {
     }
 }
 
+/// The allowed range of every size of a config (inclusive), checked by
+/// [`Config::validate`] before anything is built. The upper ends are far above the
+/// paper's sizes (in brackets) and only keep absurd values from reaching an allocation;
+/// the memory estimate ([`crate::memory`]) then refuses combinations too big to train.
+pub const SIZE_RANGES: &[(&str, usize, usize)] = &[
+    ("generator.z_dim", 1, 4096),                   // 512
+    ("generator.w_dim", 1, 4096),                   // 512
+    ("generator.mapping_layers", 1, 32),            // 8
+    ("generator.triplane_resolution", 4, 2048),     // 256, a power of two
+    ("generator.triplane_channels", 1, 512),        // 32
+    ("generator.channel_base", 1, 1 << 24),         // 32768
+    ("generator.channel_max", 1, 8192),             // 512
+    ("generator.neural_resolution", 4, 1024),       // 64
+    ("generator.neural_resolution_final", 4, 1024), // 128
+    ("generator.samples_per_ray", 2, 1024),         // 48
+    ("generator.image_resolution", 4, 4096),        // 512
+    ("generator.superres_channels[0]", 1, 4096),    // 128
+    ("generator.superres_channels[1]", 1, 4096),    // 64
+    ("generator.feature_channels", 3, 1024),        // 32
+    ("generator.decoder_hidden", 1, 4096),          // 64
+    ("generator.knn_k", 1, 8),                      // 1
+    ("generator.deformation_hidden", 1, 4096),      // 128
+    ("generator.deformation_layers", 1, 32),        // 4
+    ("generator.deformation_frequencies", 0, 16),   // 6
+    ("generator.bf16_synthesis_blocks", 0, 32),     // 4
+    ("train.batch_size", 1, 1024),                  // 16
+    ("train.disc_channel_base", 1, 1 << 24),        // 32768
+    ("train.disc_channel_max", 1, 8192),            // 512
+    ("train.disc_mapping_layers", 1, 32),           // 8
+    ("train.mbstd_group", 0, 1024),                 // 4
+    ("train.mbstd_channels", 1, 64),                // 1
+    ("train.disc_bf16_blocks", 0, 32),              // 4
+    ("loss.r1_interval", 0, 1_000_000),             // 16 (0: no R1)
+];
+
+fn size_range(name: &str) -> (usize, usize) {
+    SIZE_RANGES
+        .iter()
+        .find(|(n, _, _)| *n == name)
+        .map(|&(_, low, high)| (low, high))
+        .unwrap_or((0, usize::MAX))
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Config {
     pub name: String,
@@ -400,8 +443,184 @@ impl Config {
         Ok(config)
     }
 
-    /// Checks the relations between sizes, naming the field at fault.
+    /// Checks every size against its allowed range ([`SIZE_RANGES`]) and every number
+    /// for finiteness, then the relations between sizes, then that training needs no
+    /// more than [`crate::memory::MAX_TRAINING_BYTES`]; the error names the field at
+    /// fault and what is allowed.
     pub fn validate(&self) -> Result<(), String> {
+        self.check_ranges()?;
+        self.check_relations()?;
+        for (part, result) in [
+            ("mapping", MappingConfig::from(self).validate()),
+            ("synthesis", SynthesisConfig::from(self).validate()),
+            ("discriminator", DiscriminatorConfig::from(self).validate()),
+            (
+                "face discriminator",
+                DiscriminatorConfig::from(self).face().validate(),
+            ),
+        ] {
+            result.map_err(|e| format!("{part}: {e}"))?;
+        }
+        crate::memory::training_estimate(self)
+            .check(crate::memory::MAX_TRAINING_BYTES, "the limit of 1 TiB")
+    }
+
+    /// Each size within its range and each real number finite (and in its range).
+    fn check_ranges(&self) -> Result<(), String> {
+        let (g, t, l) = (&self.generator, &self.train, &self.loss);
+        let sizes: [(&str, usize); 28] = [
+            ("generator.z_dim", g.z_dim),
+            ("generator.w_dim", g.w_dim),
+            ("generator.mapping_layers", g.mapping_layers),
+            ("generator.triplane_resolution", g.triplane_resolution),
+            ("generator.triplane_channels", g.triplane_channels),
+            ("generator.channel_base", g.channel_base),
+            ("generator.channel_max", g.channel_max),
+            ("generator.neural_resolution", g.neural_resolution),
+            (
+                "generator.neural_resolution_final",
+                g.neural_resolution_final,
+            ),
+            ("generator.samples_per_ray", g.samples_per_ray),
+            ("generator.image_resolution", g.image_resolution),
+            ("generator.superres_channels[0]", g.superres_channels[0]),
+            ("generator.superres_channels[1]", g.superres_channels[1]),
+            ("generator.feature_channels", g.feature_channels),
+            ("generator.decoder_hidden", g.decoder_hidden),
+            ("generator.knn_k", g.knn_k),
+            ("generator.deformation_hidden", g.deformation_hidden),
+            ("generator.deformation_layers", g.deformation_layers),
+            (
+                "generator.deformation_frequencies",
+                g.deformation_frequencies,
+            ),
+            ("generator.bf16_synthesis_blocks", g.bf16_synthesis_blocks),
+            ("train.batch_size", t.batch_size),
+            ("train.disc_channel_base", t.disc_channel_base),
+            ("train.disc_channel_max", t.disc_channel_max),
+            ("train.disc_mapping_layers", t.disc_mapping_layers),
+            ("train.mbstd_group", t.mbstd_group),
+            ("train.mbstd_channels", t.mbstd_channels),
+            ("train.disc_bf16_blocks", t.disc_bf16_blocks),
+            ("loss.r1_interval", l.r1_interval),
+        ];
+        for (name, value) in sizes {
+            let (low, high) = size_range(name);
+            if !(low..=high).contains(&value) {
+                return Err(format!(
+                    "{name} = {value} is outside the allowed {low}..={high}"
+                ));
+            }
+        }
+        // (name, value, lowest, highest, whether the lowest itself is allowed)
+        let reals: [(&str, f64, f64, f64, bool); 24] = [
+            (
+                "generator.mapping_lr_multiplier",
+                g.mapping_lr_multiplier,
+                0.0,
+                1e3,
+                false,
+            ),
+            ("generator.alpha_init", g.alpha_init, 0.0, 1.0, false),
+            (
+                "generator.ray_box_margin",
+                g.ray_box_margin as f64,
+                0.0,
+                10.0,
+                true,
+            ),
+            (
+                "generator.cull_margin",
+                g.cull_margin as f64,
+                0.0,
+                10.0,
+                true,
+            ),
+            ("generator.background", g.background as f64, -1.0, 1.0, true),
+            ("train.lr_generator", t.lr_generator, 0.0, 1.0, false),
+            (
+                "train.lr_discriminator",
+                t.lr_discriminator,
+                0.0,
+                1.0,
+                false,
+            ),
+            ("train.adam_betas[0]", t.adam_betas[0], 0.0, 0.999_999, true),
+            ("train.adam_betas[1]", t.adam_betas[1], 0.0, 0.999_999, true),
+            ("train.ema_kimg", t.ema_kimg, 0.0, 1e6, true),
+            ("train.growth_kimg", t.growth_kimg, 0.0, 1e9, true),
+            ("train.swap_probability", t.swap_probability, 0.0, 1.0, true),
+            (
+                "train.disc_mapping_lr_multiplier",
+                t.disc_mapping_lr_multiplier,
+                0.0,
+                1e3,
+                false,
+            ),
+            ("train.snapshot_kimg", t.snapshot_kimg, 0.0, 1e9, false),
+            ("loss.r1_gamma", l.r1_gamma, 0.0, 1e6, true),
+            ("loss.eikonal", l.eikonal, 0.0, 1e6, true),
+            ("loss.minimal_surface", l.minimal_surface, 0.0, 1e6, true),
+            (
+                "loss.minimal_surface_sharpness",
+                l.minimal_surface_sharpness,
+                0.0,
+                1e6,
+                false,
+            ),
+            ("loss.deformation", l.deformation, 0.0, 1e6, true),
+            ("loss.prior", l.prior, 0.0, 1e6, true),
+            ("loss.prior_kappa", l.prior_kappa, 0.0, 1e3, false),
+            (
+                "loss.appearance_diversity",
+                l.appearance_diversity,
+                0.0,
+                1e6,
+                true,
+            ),
+            (
+                "loss.appearance_diversity_cap",
+                l.appearance_diversity_cap,
+                0.0,
+                1e6,
+                false,
+            ),
+            (
+                "train.ema_rampup",
+                t.ema_rampup.unwrap_or(1.0),
+                0.0,
+                1e6,
+                false,
+            ),
+        ];
+        for (name, value, low, high, low_allowed) in reals {
+            let above_low = if low_allowed {
+                value >= low
+            } else {
+                value > low
+            };
+            if !(value.is_finite() && above_low && value <= high) {
+                let open = if low_allowed { "[" } else { "(" };
+                return Err(format!(
+                    "{name} = {value} is outside the allowed {open}{low}, {high}]"
+                ));
+            }
+        }
+        if let Some(rgb) = g.background_rgb {
+            if rgb
+                .iter()
+                .any(|v| !(v.is_finite() && (-1.0..=1.0).contains(v)))
+            {
+                return Err(format!(
+                    "generator.background_rgb = {rgb:?} must hold three numbers in [-1, 1]"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The relations between sizes.
+    fn check_relations(&self) -> Result<(), String> {
         let g = &self.generator;
         let power_of_two = |name: &str, v: usize| {
             if v >= 4 && v.is_power_of_two() {
@@ -576,6 +795,82 @@ mod tests {
         let mut c = Config::tiny();
         c.generator.w_avg_beta = 1.0;
         assert!(c.validate().unwrap_err().contains("w_avg_beta"));
+    }
+
+    #[test]
+    fn zero_and_absurd_sizes_are_refused_naming_the_field_and_range() {
+        type Edit = fn(&mut Config);
+        let cases: [(Edit, &str); 12] = [
+            (
+                |c| c.generator.channel_base = 0,
+                "generator.channel_base = 0 is outside the allowed 1..=",
+            ),
+            (
+                |c| c.generator.mapping_layers = 0,
+                "generator.mapping_layers = 0 is outside the allowed 1..=32",
+            ),
+            (
+                |c| c.generator.decoder_hidden = 0,
+                "generator.decoder_hidden = 0",
+            ),
+            (
+                |c| c.generator.deformation_hidden = 0,
+                "generator.deformation_hidden = 0",
+            ),
+            (
+                |c| c.generator.superres_channels = [0, 32],
+                "generator.superres_channels[0] = 0",
+            ),
+            (
+                |c| c.train.disc_channel_base = 0,
+                "train.disc_channel_base = 0",
+            ),
+            (
+                |c| c.train.disc_channel_max = 0,
+                "train.disc_channel_max = 0",
+            ),
+            (
+                |c| c.generator.triplane_resolution = 1 << 20,
+                "generator.triplane_resolution = 1048576 is outside the allowed 4..=2048",
+            ),
+            (
+                |c| c.generator.z_dim = 1_000_000_000,
+                "generator.z_dim = 1000000000 is outside the allowed 1..=4096",
+            ),
+            (
+                |c| c.generator.samples_per_ray = 10_000_000,
+                "generator.samples_per_ray = 10000000 is outside the allowed 2..=1024",
+            ),
+            (
+                |c| c.train.lr_generator = f64::INFINITY,
+                "train.lr_generator = inf is outside the allowed (0, 1]",
+            ),
+            (
+                |c| c.generator.background_rgb = Some([0.0, f32::NAN, 0.0]),
+                "generator.background_rgb",
+            ),
+        ];
+        for (edit, expected) in cases {
+            let mut c = Config::tiny();
+            edit(&mut c);
+            let e = c.validate().unwrap_err();
+            assert!(e.contains(expected), "{e:?} lacks {expected:?}");
+        }
+        for (name, _, _) in SIZE_RANGES {
+            assert_ne!(size_range(name), (0, usize::MAX), "{name}");
+        }
+    }
+
+    #[test]
+    fn sizes_within_range_that_need_over_a_tebibyte_are_refused_naming_the_knob() {
+        let mut c = Config::tiny();
+        c.train.batch_size = 1024;
+        c.generator.triplane_resolution = 2048;
+        c.generator.triplane_channels = 512;
+        let e = c.validate().unwrap_err();
+        assert!(e.contains("above the limit of 1 TiB"), "{e}");
+        assert!(e.contains("the tri-plane batch"), "{e}");
+        assert!(e.contains("generator.triplane_resolution"), "{e}");
     }
 
     #[test]

@@ -12,7 +12,7 @@
 //! - [`evaluation`]: measures of a generator;
 //! - [`apps`]: what the commands do: generate, mesh, body views, demo, benchmarks;
 //! - [`config`]: the one configuration, with the presets; [`timing`]: stage times;
-//!   [`io`]: images and atomic writes.
+//!   [`io`]: images and atomic writes; [`memory`]: what a config needs to train.
 
 pub mod apps;
 pub mod config;
@@ -22,6 +22,7 @@ pub mod evaluation;
 pub mod io;
 pub mod keypoints;
 pub mod labelling;
+pub mod memory;
 pub mod model;
 pub mod perceptual;
 pub mod rendering;

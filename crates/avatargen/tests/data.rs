@@ -258,6 +258,81 @@ fn expect_bad(dir: &Path, entry: &str, count: usize, matches: impl Fn(&Problem) 
 }
 
 #[test]
+fn absurd_labels_tiny_or_huge_images_and_respelled_duplicates_are_refused_naming_the_entry() {
+    let fresh = || {
+        let dir = tempfile::tempdir().unwrap();
+        tiny_dataset(dir.path(), 4, 32);
+        dir
+    };
+    let e = "img/002.png";
+    // Finite but absurd label values (AG3D floats: camera 0..25, scale 25, transl 26..29,
+    // global_orient 29..32, body_pose 32..101, betas 101..111).
+    for (index, value, field) in [
+        (25, 1e5, "scale"),
+        (26, 1e6, "transl"),
+        (30, 1e4, "global_orient"),
+        (40, 1e4, "body_pose"),
+        (105, 1e4, "betas"),
+        (3, 1e7, "camera position x"),
+        (16, 1e9, "camera fx/W"),
+    ] {
+        let d = fresh();
+        rewrite_labels(d.path(), |l| l[2][1][index] = serde_json::json!(value));
+        expect_bad(
+            d.path(),
+            e,
+            4,
+            |p| matches!(p, Problem::OutOfRange { field: f, .. } if f == field),
+        );
+    }
+
+    // One file listed again under other spellings.
+    for spelling in ["./img/002.png", "img//002.png", "img/./002.png"] {
+        let d = fresh();
+        rewrite_labels(d.path(), |l| {
+            let mut again = l[2].clone();
+            again[0] = serde_json::json!(spelling);
+            l.push(again);
+        });
+        expect_bad(d.path(), spelling, 5, |p| {
+            *p == Problem::Duplicate("img/002.png".into())
+        });
+    }
+
+    // A 1.5 KB PNG whose header claims 20000x20000: refused from the header.
+    let d = fresh();
+    let mut bytes = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut bytes, 20000, 20000);
+        encoder.set_color(png::ColorType::Rgb);
+        let mut writer = encoder.write_header().unwrap();
+        writer
+            .write_chunk(
+                png::chunk::IDAT,
+                &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+            )
+            .unwrap();
+    }
+    std::fs::write(d.path().join(e), &bytes).unwrap();
+    expect_bad(
+        d.path(),
+        e,
+        4,
+        |p| matches!(p, Problem::UnreadableImage(m) if m.contains("20000x20000") && m.contains("8192x8192")),
+    );
+
+    // A dataset of 1x1 images is refused, not upsampled.
+    let d = tempfile::tempdir().unwrap();
+    tiny_dataset(d.path(), 3, 1);
+    let error = Dataset::open(d.path(), &OpenOptions::default()).unwrap_err();
+    assert_eq!(error.entry_errors().len(), 3, "{error}");
+    assert!(
+        error.to_string().contains("img/000.png") && error.to_string().contains("at least 8x8"),
+        "{error}"
+    );
+}
+
+#[test]
 fn each_malformed_input_gives_its_error() {
     let fresh = || {
         let dir = tempfile::tempdir().unwrap();
@@ -381,7 +456,10 @@ fn each_malformed_input_gives_its_error() {
     let d = fresh();
     rewrite_labels(d.path(), |l| l.push(l[2].clone()));
     let error = Dataset::open(d.path(), &OpenOptions::default()).unwrap_err();
-    assert_eq!(error.entry_errors()[0].problem, Problem::Duplicate);
+    assert_eq!(
+        error.entry_errors()[0].problem,
+        Problem::Duplicate("img/002.png".into())
+    );
 
     let d = fresh();
     rewrite_labels(d.path(), |l| l[2][0] = serde_json::json!("../outside.png"));

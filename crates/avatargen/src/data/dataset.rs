@@ -11,7 +11,7 @@ use super::folder::{Source, SourceReader, LABELS_FILE};
 use super::labels::{parse_dataset_json, Label, AG3D_LABEL_LEN};
 use crate::io::images::RgbImage;
 use rayon::prelude::*;
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::path::Path;
 
 /// How [`Dataset::open`] validates.
@@ -73,14 +73,16 @@ impl Dataset {
         }
 
         // Labels first: cheap, and an entry with a bad label needs no image read.
-        let mut seen = HashSet::new();
+        // By the file they name: `./images/x.png` and `images//x.png` are one file.
+        let mut seen: HashMap<String, String> = HashMap::new();
         let labelled: Vec<Result<Entry, EntryError>> = raw
             .into_iter()
             .map(|r| {
                 let fail = |p| EntryError::new(&r.name, p);
-                if !seen.insert(r.name.clone()) {
-                    return Err(fail(Problem::Duplicate));
+                if let Some(first) = seen.get(&same_file_key(&r.name)) {
+                    return Err(fail(Problem::Duplicate(first.clone())));
                 }
+                seen.insert(same_file_key(&r.name), r.name.clone());
                 let floats = r.floats.clone().map_err(fail)?;
                 let label = Label::from_floats(&floats, &r.name)?;
                 Ok(Entry {
@@ -239,6 +241,23 @@ impl Dataset {
     }
 }
 
+/// The smallest image side a dataset may have: below it an image holds no body to
+/// learn from (training would only upsample a blur).
+pub const MIN_IMAGE_SIDE: usize = 8;
+
+/// The key under which two spellings of one file meet: the path's normal components
+/// joined by `/` (`./a//b.png` and `a/b.png` are both `a/b.png`).
+fn same_file_key(name: &str) -> String {
+    Path::new(name)
+        .components()
+        .filter_map(|c| match c {
+            std::path::Component::Normal(part) => Some(part.to_string_lossy().into_owned()),
+            _ => None,
+        })
+        .collect::<Vec<_>>()
+        .join("/")
+}
+
 fn probe_image(
     reader: &mut SourceReader,
     name: &str,
@@ -248,12 +267,21 @@ fn probe_image(
         .read(name)
         .map_err(Problem::UnreadableImage)?
         .ok_or(Problem::MissingImage)?;
+    // The header first: its size is refused before any pixel is decoded.
+    let (w, h) = image_size(&bytes).map_err(Problem::UnreadableImage)?;
+    if w.min(h) < MIN_IMAGE_SIDE {
+        return Err(Problem::WrongSize {
+            width: w,
+            height: h,
+            expected: format!("images must be at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}"),
+        });
+    }
     if decode {
         decode_image(&bytes)
             .map(|i| (i.width, i.height))
             .map_err(Problem::UnreadableImage)
     } else {
-        image_size(&bytes).map_err(Problem::UnreadableImage)
+        Ok((w, h))
     }
 }
 

@@ -26,8 +26,27 @@ pub fn sniff(bytes: &[u8]) -> Result<ImageFormat, String> {
     }
 }
 
-/// Width and height from the header only.
+/// The most pixels an image may have (8192², 192 MiB as 8-bit RGB): a header claiming
+/// more is refused before anything is decoded, since a few bytes of header can claim
+/// gigabytes.
+pub const MAX_IMAGE_PIXELS: usize = 8192 * 8192;
+
+/// Width and height from the header only; a size of more than [`MAX_IMAGE_PIXELS`] (or
+/// a zero side) is refused.
 pub fn image_size(bytes: &[u8]) -> Result<(usize, usize), String> {
+    let (w, h) = header_size(bytes)?;
+    if w == 0 || h == 0 {
+        return Err(format!("the header claims a {w}x{h} image"));
+    }
+    if w.saturating_mul(h) > MAX_IMAGE_PIXELS {
+        return Err(format!(
+            "the header claims {w}x{h} pixels, more than the {MAX_IMAGE_PIXELS} (8192x8192) an image may have"
+        ));
+    }
+    Ok((w, h))
+}
+
+fn header_size(bytes: &[u8]) -> Result<(usize, usize), String> {
     match sniff(bytes)? {
         ImageFormat::Png => {
             let reader = png::Decoder::new(Cursor::new(bytes))
@@ -49,7 +68,9 @@ pub fn image_size(bytes: &[u8]) -> Result<(usize, usize), String> {
 
 /// Decodes to 8-bit RGB (grey, alpha, palette, 16-bit and CMYK are converted; alpha is
 /// dropped, as EG3D's loader does).
+/// The header's size is checked first ([`image_size`]).
 pub fn decode_image(bytes: &[u8]) -> Result<RgbImage, String> {
+    image_size(bytes)?;
     match sniff(bytes)? {
         ImageFormat::Png => decode_png(bytes),
         ImageFormat::Jpeg => decode_jpeg(bytes),
@@ -113,4 +134,51 @@ fn decode_jpeg(bytes: &[u8]) -> Result<RgbImage, String> {
             .collect(),
     };
     RgbImage::new(w, h, data).map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A PNG of `w`x`h` whose header is honest but whose pixels stop after one row.
+    fn png_header(w: u32, h: u32) -> Vec<u8> {
+        let mut bytes = Vec::new();
+        let mut encoder = png::Encoder::new(&mut bytes, w, h);
+        encoder.set_color(png::ColorType::Rgb);
+        let mut writer = encoder.write_header().unwrap();
+        writer
+            .write_chunk(
+                png::chunk::IDAT,
+                &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+            )
+            .unwrap();
+        drop(writer);
+        bytes
+    }
+
+    /// A baseline JPEG header (SOI, DQT, SOF0 of `w`x`h`, one grey component), no scan.
+    fn jpeg_header(w: u16, h: u16) -> Vec<u8> {
+        let mut b = vec![0xff, 0xd8];
+        b.extend_from_slice(&[0xff, 0xdb, 0x00, 0x43, 0x00]);
+        b.extend_from_slice(&[1u8; 64]);
+        b.extend_from_slice(&[0xff, 0xc0, 0x00, 0x0b, 0x08]);
+        b.extend_from_slice(&h.to_be_bytes());
+        b.extend_from_slice(&w.to_be_bytes());
+        b.extend_from_slice(&[0x01, 0x01, 0x11, 0x00]);
+        b.extend_from_slice(&[0xff, 0xd9]);
+        b
+    }
+
+    #[test]
+    fn headers_claiming_huge_images_are_refused_before_decoding() {
+        for bytes in [png_header(20000, 20000), jpeg_header(20000, 20000)] {
+            assert!(bytes.len() < 1500, "{}", bytes.len());
+            let e = image_size(&bytes).unwrap_err();
+            assert!(e.contains("20000x20000") && e.contains("8192x8192"), "{e}");
+            let e = decode_image(&bytes).unwrap_err();
+            assert!(e.contains("20000x20000"), "{e}");
+        }
+        assert_eq!(image_size(&png_header(64, 32)).unwrap(), (64, 32));
+        assert_eq!(image_size(&jpeg_header(64, 32)).unwrap(), (64, 32));
+    }
 }

@@ -30,8 +30,10 @@ pub enum Problem {
     Camera(String),
     #[error("scale is {0}; it must be positive")]
     Scale(f32),
-    #[error("is listed more than once in dataset.json")]
-    Duplicate,
+    #[error("label field {field}: {message}")]
+    OutOfRange { field: String, message: String },
+    #[error("is listed more than once in dataset.json (as {0:?} before)")]
+    Duplicate(String),
     #[error("{0}")]
     Malformed(String),
 }
@@ -111,9 +113,11 @@ impl fmt::Display for BadEntriesMessage<'_> {
                 }
             }
         }
+        // Only `data check` takes --skip-bad, and every command that opens a dataset
+        // can print this, so the hint is a whole command that works from any of them.
         write!(
             f,
-            " (fix them, or pass --skip-bad to train on the rest; `avatargen data check` lists all)"
+            " (fix them or remove them from dataset.json; `avatargen data check {dataset} --skip-bad` lists them all)"
         )
     }
 }

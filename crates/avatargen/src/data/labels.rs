@@ -77,6 +77,14 @@ impl Label {
         if body.scale <= 0.0 {
             return Err(fail(Problem::Scale(body.scale)));
         }
+        body.check_ranges()
+            .map_err(|(field, message)| fail(Problem::OutOfRange { field, message }))?;
+        check_camera_ranges(&camera).map_err(|(field, message)| {
+            fail(Problem::OutOfRange {
+                field: field.into(),
+                message,
+            })
+        })?;
         Ok(Label { camera, body })
     }
 
@@ -108,6 +116,38 @@ impl Label {
     pub fn body_vector(&self) -> Vec<f32> {
         self.body.to_vector()
     }
+}
+
+/// The camera's position within ±1000 m (as body translations) and its normalised
+/// intrinsics within sensible bounds: focal lengths fx/W, fy/H at most 1000 (a field of
+/// view of a few hundredths of a degree), principal point and skew within ±100 image
+/// sizes. Larger finite values pass the rigid-transform check but make rays miss
+/// everything or overflow.
+fn check_camera_ranges(camera: &[f32; CAMERA_LEN]) -> Result<(), (&'static str, String)> {
+    for (i, name) in [
+        (3, "camera position x"),
+        (7, "camera position y"),
+        (11, "camera position z"),
+    ] {
+        if camera[i].abs() > 1000.0 {
+            return Err((name, format!("{} m is outside ±1000 m", camera[i])));
+        }
+    }
+    for (i, name) in [(16, "camera fx/W"), (20, "camera fy/H")] {
+        if camera[i] > 1000.0 {
+            return Err((name, format!("{} is above 1000", camera[i])));
+        }
+    }
+    for (i, name) in [
+        (17, "camera skew"),
+        (18, "camera cx/W"),
+        (21, "camera cy/H"),
+    ] {
+        if camera[i].abs() > 100.0 {
+            return Err((name, format!("{} is outside ±100", camera[i])));
+        }
+    }
+    Ok(())
 }
 
 /// Human name of float `index` in a label of `layout` floats (111 or 107), for errors.

@@ -185,11 +185,21 @@ pub fn read(path: &Path) -> Result<Checkpoint> {
             .map_err(|_| bad(format!("tensor `{name}` has a malformed shape")))?;
         let offsets: [usize; 2] = serde_json::from_value(field("data_offsets")?.clone())
             .map_err(|_| bad(format!("tensor `{name}` has malformed data_offsets")))?;
-        let numel: i64 = shape.iter().product();
-        if shape.iter().any(|&s| s < 0)
-            || offsets[1] < offsets[0]
+        // The declared size, refused rather than overflowing (a corrupt header can
+        // claim any shape).
+        let bytes_declared = shape
+            .iter()
+            .try_fold(4u64, |n, &s| u64::try_from(s).ok().and_then(|s| n.checked_mul(s)))
+            .filter(|&n| n <= data.len() as u64)
+            .ok_or_else(|| {
+                bad(format!(
+                    "tensor `{name}`: shape {shape:?} declares more than the file's {} data bytes (corrupt)",
+                    data.len()
+                ))
+            })? as usize;
+        if offsets[1] < offsets[0]
             || offsets[1] > data.len()
-            || offsets[1] - offsets[0] != 4 * numel as usize
+            || offsets[1] - offsets[0] != bytes_declared
         {
             return Err(bad(format!(
                 "tensor `{name}`: data_offsets {offsets:?} do not fit shape {shape:?} in {} data bytes (truncated or corrupt)",
@@ -269,4 +279,46 @@ pub fn load_into(
         }
     });
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A checkpoint file of one tensor entry with `shape` and `offsets`, and 16 data bytes.
+    fn file_with(dir: &Path, shape: &str, offsets: &str) -> std::path::PathBuf {
+        let header =
+            format!(r#"{{"t":{{"dtype":"F32","shape":{shape},"data_offsets":{offsets}}}}}"#);
+        let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+        bytes.extend_from_slice(header.as_bytes());
+        bytes.extend_from_slice(&[0u8; 16]);
+        let path = dir.join("bad.safetensors");
+        std::fs::write(&path, bytes).unwrap();
+        path
+    }
+
+    #[test]
+    fn a_shape_that_overflows_the_size_computation_is_refused_naming_the_file_and_tensor() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = file_with(dir.path(), "[2,2]", "[0,16]");
+        assert_eq!(read(&good).unwrap().tensors["t"].size(), vec![2, 2]);
+        for (shape, offsets) in [
+            ("[4294967296,4294967296]", "[0,16]"),
+            ("[9223372036854775807,2]", "[0,16]"),
+            ("[2,-2]", "[0,16]"),
+            ("[1000000]", "[0,16]"),
+        ] {
+            let path = file_with(dir.path(), shape, offsets);
+            let e = read(&path).unwrap_err().to_string();
+            assert!(
+                e.contains("bad.safetensors") && e.contains("tensor `t`"),
+                "{shape}: {e}"
+            );
+        }
+        let path = file_with(dir.path(), "[2,2]", "[8,24]");
+        assert!(read(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("data_offsets"));
+    }
 }

@@ -6,8 +6,9 @@ use super::checkpoint::{self, named_variables, GENERATOR_PREFIX, TRAINING_GENERA
 use crate::config::Config;
 use crate::discriminator::{Discriminator, DiscriminatorConfig};
 use crate::model::{BodyContext, Generator};
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use avatargen_body::BodyModel;
+use std::collections::BTreeMap;
 use std::path::Path;
 use tch::{nn, Device};
 
@@ -60,6 +61,11 @@ pub struct Trainer {
 
 impl Trainer {
     pub fn new(config: &Config, seed: u64, device: Device) -> Result<Self> {
+        config.validate().map_err(anyhow::Error::msg)?;
+        if device == Device::Cpu {
+            crate::memory::check_fits_machine(config, crate::memory::machine_memory())
+                .map_err(anyhow::Error::msg)?;
+        }
         tch::manual_seed(seed as i64);
         let generator_vs = nn::VarStore::new(device);
         let generator = Generator::new(generator_vs.root(), config)?;
@@ -136,31 +142,8 @@ impl Trainer {
     pub fn resume(path: &Path, device: Device) -> Result<Self> {
         let file = checkpoint::read(path)?;
         let config = checkpoint::config_of(&file, path)?;
-        let field = |key: &str| -> Result<&str> {
-            file.metadata.get(key).map(String::as_str).with_context(|| {
-                format!(
-                    "{}: checkpoint has no training `{key}` (is it a training checkpoint?)",
-                    path.display()
-                )
-            })
-        };
-        let number = |key: &str| -> Result<u64> {
-            let text = field(key)?;
-            text.parse().with_context(|| {
-                format!(
-                    "{}: training `{key}` = {text:?} is not a count",
-                    path.display()
-                )
-            })
-        };
-        let adam_text = field("adam_steps")?;
-        let adam_steps = parse_adam_steps(adam_text).with_context(|| {
-            format!(
-                "{}: training `adam_steps` = {adam_text:?} is not two optimiser step counts",
-                path.display()
-            )
-        })?;
-        let seed = number("seed")?;
+        let counters = TrainingCounters::parse(&file.metadata, path)?;
+        let seed = counters.seed;
         let mut trainer = Trainer::new(&config, seed, device)?;
         checkpoint::load_into(&file, GENERATOR_PREFIX, &mut trainer.ema_vs, path)?;
         checkpoint::load_into(
@@ -177,32 +160,154 @@ impl Trainer {
         )?;
         trainer.adam_g.restore(ADAM_G_PREFIX, &file.tensors, device);
         trainer.adam_d.restore(ADAM_D_PREFIX, &file.tensors, device);
-        trainer.step = number("step")?;
-        trainer.images_seen = number("images_seen")?;
-        (trainer.adam_g.step, trainer.adam_d.step) = adam_steps;
+        trainer.step = counters.step;
+        trainer.images_seen = counters.images_seen;
+        (trainer.adam_g.step, trainer.adam_d.step) = counters.adam_steps;
         trainer.data_labels = file.metadata.get("data_labels").cloned();
         Ok(trainer)
     }
 }
 
+/// The largest count a training checkpoint may hold (steps, images seen, optimiser
+/// steps): 10^12 steps would take centuries, so a larger one is corruption, and it keeps
+/// every later sum and product of counts far from overflowing.
+pub const MAX_TRAINING_COUNT: u64 = 1_000_000_000_000;
+
+/// A training checkpoint's counters, read from its metadata and checked.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TrainingCounters {
+    pub step: u64,
+    pub images_seen: u64,
+    pub adam_steps: (i64, i64),
+    pub seed: u64,
+}
+
+impl TrainingCounters {
+    /// Every counter must be there and be a whole number in 0..=[`MAX_TRAINING_COUNT`]
+    /// (the seed any u64); the error names the file and the field.
+    pub fn parse(metadata: &BTreeMap<String, String>, path: &Path) -> Result<Self> {
+        let field = |key: &str| -> Result<&str> {
+            metadata.get(key).map(String::as_str).with_context(|| {
+                format!(
+                    "{}: checkpoint has no training `{key}` (is it a training checkpoint?)",
+                    path.display()
+                )
+            })
+        };
+        let count = |key: &str| -> Result<u64> {
+            let text = field(key)?;
+            match text.trim().parse::<u64>() {
+                Ok(n) if n <= MAX_TRAINING_COUNT => Ok(n),
+                _ => bail!(
+                    "{}: training `{key}` = {text:?} is not a count in 0..={MAX_TRAINING_COUNT}",
+                    path.display()
+                ),
+            }
+        };
+        let adam_text = field("adam_steps")?;
+        let adam_steps = parse_adam_steps(adam_text).with_context(|| {
+            format!(
+                "{}: training `adam_steps` = {adam_text:?} is not two optimiser step counts in 0..={MAX_TRAINING_COUNT}",
+                path.display()
+            )
+        })?;
+        let seed_text = field("seed")?;
+        let seed = seed_text.trim().parse::<u64>().with_context(|| {
+            format!(
+                "{}: training `seed` = {seed_text:?} is not a whole number in 0..={}",
+                path.display(),
+                u64::MAX
+            )
+        })?;
+        Ok(TrainingCounters {
+            step: count("step")?,
+            images_seen: count("images_seen")?,
+            adam_steps,
+            seed,
+        })
+    }
+}
+
 /// "G D": the generator's and the discriminator's optimiser step counts.
 fn parse_adam_steps(text: &str) -> Option<(i64, i64)> {
+    let max = MAX_TRAINING_COUNT as i64;
     let mut parts = text.split_whitespace().map(|s| s.parse::<i64>().ok());
     match (parts.next(), parts.next(), parts.next()) {
-        (Some(Some(g)), Some(Some(d)), None) if g >= 0 && d >= 0 => Some((g, d)),
+        (Some(Some(g)), Some(Some(d)), None)
+            if (0..=max).contains(&g) && (0..=max).contains(&d) =>
+        {
+            Some((g, d))
+        }
         _ => None,
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::parse_adam_steps;
+    use super::{parse_adam_steps, TrainingCounters};
+    use std::collections::BTreeMap;
+    use std::path::Path;
 
     #[test]
     fn adam_steps_must_be_two_counts() {
         assert_eq!(parse_adam_steps("12 11"), Some((12, 11)));
-        for bad in ["", "12", "12 x", "12 11 3", "-1 2", "1.5 2"] {
+        for bad in [
+            "",
+            "12",
+            "12 x",
+            "12 11 3",
+            "-1 2",
+            "1.5 2",
+            "1 9223372036854775807",
+        ] {
             assert_eq!(parse_adam_steps(bad), None, "{bad:?}");
         }
+    }
+
+    fn metadata(step: &str) -> BTreeMap<String, String> {
+        [
+            ("step", step),
+            ("images_seen", "48"),
+            ("adam_steps", "6 6"),
+            ("seed", "7"),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
+    }
+
+    #[test]
+    fn step_counts_that_are_negative_non_numeric_or_absurd_name_the_file_and_field() {
+        let path = Path::new("run/checkpoint.safetensors");
+        let good = TrainingCounters::parse(&metadata("6"), path).unwrap();
+        assert_eq!(
+            (good.step, good.images_seen, good.adam_steps, good.seed),
+            (6, 48, (6, 6), 7)
+        );
+        for bad in [
+            "-1",
+            "six",
+            "1e3",
+            "18446744073709551615",
+            "1000000000001",
+            "",
+        ] {
+            let e = TrainingCounters::parse(&metadata(bad), path)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("run/checkpoint.safetensors: training `step`")
+                    && e.contains("0..=1000000000000"),
+                "{bad:?}: {e}"
+            );
+        }
+        let mut m = metadata("6");
+        m.insert("adam_steps".into(), "6 99999999999999".into());
+        let e = TrainingCounters::parse(&m, path).unwrap_err().to_string();
+        assert!(e.contains("`adam_steps`"), "{e}");
+        m.insert("adam_steps".into(), "6 6".into());
+        m.remove("seed");
+        let e = TrainingCounters::parse(&m, path).unwrap_err().to_string();
+        assert!(e.contains("no training `seed`"), "{e}");
     }
 }
