@@ -41,7 +41,8 @@ impl Default for BodyPose {
 impl BodyPose {
     /// Reads a JSON pose file holding the body-label fields by name. A missing field
     /// defaults to zero (scale 1); a field of the wrong length or a non-finite value is
-    /// an error naming it. Nested arrays (e.g. body_pose as 23 x 3) are flattened.
+    /// an error naming it. Regular nested arrays (e.g. body_pose as 23 x 3) are flattened;
+    /// ragged ones are refused.
     pub fn from_json_file(path: &Path) -> Result<Self> {
         Self::from_json(&read_json_file(path)?, path)
     }
@@ -253,7 +254,19 @@ fn flatten_numbers(v: &Value, out: &mut Vec<f32>) -> std::result::Result<(), Str
             out.push(x);
             Ok(())
         }
-        Value::Array(items) => items.iter().try_for_each(|i| flatten_numbers(i, out)),
+        Value::Array(items) => {
+            // Nested arrays must be regular (23 x 3, 1 x 10): ragged rows or numbers
+            // mixed with rows would be flattened into values at the wrong joints.
+            let rows: Vec<Option<usize>> =
+                items.iter().map(|i| i.as_array().map(Vec::len)).collect();
+            if rows.windows(2).any(|w| w[0] != w[1]) {
+                return Err(
+                    "is a ragged nested array (its rows must all have one length, e.g. 23 x 3)"
+                        .into(),
+                );
+            }
+            items.iter().try_for_each(|i| flatten_numbers(i, out))
+        }
         other => Err(format!("expected numbers, found {other}")),
     }
 }

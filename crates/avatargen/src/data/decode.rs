@@ -48,6 +48,23 @@ pub fn image_size(bytes: &[u8]) -> Result<(usize, usize), String> {
 
 fn header_size(bytes: &[u8]) -> Result<(usize, usize), String> {
     match sniff(bytes)? {
+        // The size straight from IHDR, which the PNG standard puts first: the decoder's
+        // own header read wants more of the file than a size check needs.
+        ImageFormat::Png if bytes.len() >= 24 && &bytes[12..16] == b"IHDR" => {
+            let word =
+                |at: usize| u32::from_be_bytes(bytes[at..at + 4].try_into().expect("4 bytes"));
+            let (w, h) = (word(16) as usize, word(20) as usize);
+            if w.saturating_mul(h) > MAX_IMAGE_PIXELS {
+                return Ok((w, h));
+            }
+            decoder_size(bytes, ImageFormat::Png)
+        }
+        format => decoder_size(bytes, format),
+    }
+}
+
+fn decoder_size(bytes: &[u8], format: ImageFormat) -> Result<(usize, usize), String> {
+    match format {
         ImageFormat::Png => {
             let reader = png::Decoder::new(Cursor::new(bytes))
                 .read_info()
