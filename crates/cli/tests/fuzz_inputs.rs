@@ -206,6 +206,17 @@ fn malformed_checkpoints_fail_cleanly_naming_the_file() {
             "tensor `t`",
         ),
         (
+            "shape whose size wraps to the data's",
+            Box::new(|p| {
+                safetensors(
+                    p,
+                    r#"{"t":{"dtype":"F32","shape":[4611686018427387905,4],"data_offsets":[0,16]}}"#,
+                    &[0; 16],
+                )
+            }),
+            "tensor `t`",
+        ),
+        (
             "negative shape",
             Box::new(|p| {
                 safetensors(

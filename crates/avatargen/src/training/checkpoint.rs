@@ -305,6 +305,9 @@ mod tests {
         for (shape, offsets) in [
             ("[4294967296,4294967296]", "[0,16]"),
             ("[9223372036854775807,2]", "[0,16]"),
+            // 4 x (2^62 + 1) elements wrap to 4 in 64 bits: the old check passed it and
+            // libtorch's view then panicked.
+            ("[4611686018427387905,4]", "[0,16]"),
             ("[2,-2]", "[0,16]"),
             ("[1000000]", "[0,16]"),
         ] {
