@@ -283,7 +283,8 @@ fn malformed_body_models_and_poses_fail_cleanly_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("body.obj");
     let model = dir.path().join("bad_model.npz");
-    let npz_cases: Vec<(&str, Box<dyn Fn(&Path)>)> = vec![
+    type Write = Box<dyn Fn(&Path)>;
+    let npz_cases: Vec<(&str, Write)> = vec![
         ("empty", Box::new(|p| std::fs::write(p, b"").unwrap())),
         (
             "garbage",
