@@ -589,6 +589,35 @@ fn jpeg_images_load() {
 }
 
 #[test]
+fn a_loader_started_at_a_batch_gives_the_stream_from_there() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny_dataset(dir.path(), 5, 16);
+    let dataset = Arc::new(Dataset::open(dir.path(), &OpenOptions::default()).unwrap());
+    let options = |workers, start_batch| LoaderOptions {
+        batch_size: 3,
+        seed: 4,
+        workers,
+        start_batch,
+        ..LoaderOptions::default()
+    };
+    let mut whole = BatchLoader::new(Arc::clone(&dataset), &options(1, 0)).unwrap();
+    let stream: Vec<_> = (0..9)
+        .map(|_| {
+            let b = whole.next_batch().unwrap();
+            (b.indices, b.flipped)
+        })
+        .collect();
+    // Started at batch 6 (a resume at step 6), across epochs (5 images, 3 a batch).
+    for workers in [1, 2] {
+        let mut resumed = BatchLoader::new(Arc::clone(&dataset), &options(workers, 6)).unwrap();
+        for expected in &stream[6..] {
+            let b = resumed.next_batch().unwrap();
+            assert_eq!(&(b.indices, b.flipped), expected, "{workers} workers");
+        }
+    }
+}
+
+#[test]
 fn loader_batches_flip_consistently_and_follow_the_seed() {
     let dir = tempfile::tempdir().unwrap();
     tiny_dataset(dir.path(), 5, 20);

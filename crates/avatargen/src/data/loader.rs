@@ -34,6 +34,10 @@ pub struct LoaderOptions {
     pub workers: usize,
     /// Finished batches each worker may hold ahead of the consumer.
     pub prefetch: usize,
+    /// The stream's batch to start at: a resumed run starts at its step and gets the
+    /// very batches the uninterrupted run would have (the schedule is a function of the
+    /// seed and the position, so nothing before it is read).
+    pub start_batch: u64,
 }
 
 impl Default for LoaderOptions {
@@ -47,6 +51,7 @@ impl Default for LoaderOptions {
             // Leave a core for the training loop itself.
             workers: cores.saturating_sub(1).clamp(1, 8),
             prefetch: 2,
+            start_batch: 0,
         }
     }
 }
@@ -96,6 +101,7 @@ impl BatchLoader {
         let stop = Arc::new(AtomicBool::new(false));
         let mut receivers = Vec::with_capacity(workers);
         let mut handles = Vec::with_capacity(workers);
+        let start = options.start_batch;
         for worker in 0..workers {
             // Open the reader here so that a broken zip fails `new`, not the first batch.
             let reader = dataset.reader()?;
@@ -111,7 +117,7 @@ impl BatchLoader {
                 .spawn(move || {
                     let mut job = job;
                     let mut reader = reader;
-                    let mut k = worker as u64;
+                    let mut k = start + worker as u64;
                     while !job.stop.load(Ordering::Relaxed) {
                         let batch = job.build(&mut reader, k);
                         if sender.send(batch).is_err() {

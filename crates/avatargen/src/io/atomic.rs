@@ -41,5 +41,54 @@ pub fn write_atomic_with(
     if result.is_err() {
         let _ = std::fs::remove_file(&temporary);
     }
-    result
+    // Whatever failed (a full disk most often), the error names the file.
+    result.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Appends `value` as one JSON line to `file` (open for appending at `path`) in a single
+/// write, so a failure leaves at most one torn line, which a resume drops; the error
+/// names the file (a full disk says "No space left on device").
+pub fn append_json_line(
+    file: &mut std::fs::File,
+    path: &Path,
+    value: &impl serde::Serialize,
+) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let mut line = serde_json::to_vec(value)?;
+    line.push(b'\n');
+    file.write_all(&line)
+        .with_context(|| format!("cannot append to {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("checkpoint.safetensors");
+        std::fs::write(&target, b"the good one").unwrap();
+        let full = || -> anyhow::Result<()> { Err(std::io::Error::from_raw_os_error(28).into()) };
+        let e = write_atomic_with(&target, |_| full()).unwrap_err();
+        let chain = format!("{e:#}");
+        assert!(
+            chain.contains("checkpoint.safetensors") && chain.contains("No space left"),
+            "{chain}"
+        );
+        assert_eq!(std::fs::read(&target).unwrap(), b"the good one");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+
+        // Linux's /dev/full fails every write with ENOSPC.
+        let dev_full = Path::new("/dev/full");
+        if let Ok(mut file) = std::fs::OpenOptions::new().append(true).open(dev_full) {
+            let e =
+                append_json_line(&mut file, dev_full, &serde_json::json!({"step": 1})).unwrap_err();
+            let chain = format!("{e:#}");
+            assert!(
+                chain.contains("cannot append to /dev/full") && chain.contains("No space left"),
+                "{chain}"
+            );
+        }
+    }
 }

@@ -1,7 +1,8 @@
 //! `avatargen train`: the loop. It only schedules: batches from the loader, one
 //! [`Trainer::train_step`] each, the metrics log, snapshots and checkpoints every
-//! `snapshot_kimg`, and the stop by images or wall time. A resumed run replays the
-//! loader's seeded stream, so it sees the very batches the continuous run would.
+//! `snapshot_kimg`, and the stop by images or wall time. A resumed run starts the
+//! loader's seeded stream at its step, so it sees the very batches the continuous run
+//! would.
 
 use super::snapshot::{write_snapshot, SnapshotInputs};
 use super::trainer::Trainer;
@@ -10,9 +11,9 @@ use crate::data::background::border_colour;
 use crate::data::{BatchLoader, Dataset, LoaderOptions, OpenOptions};
 use crate::evaluation::metrics::{evaluate_generator_against, real_features, RealFeatures};
 use crate::evaluation::{EvaluationOptions, EvaluationReport, Metric, Networks};
+use crate::io::atomic::append_json_line;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -261,14 +262,13 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         batch_size: config.train.batch_size,
         seed: trainer.seed,
         flip: config.train.flip,
+        // The loader's stream is a function of its seed and position: starting at the
+        // run's step puts a resumed run on the very batches the continuous run would
+        // see, without reading the ones before.
+        start_batch: trainer.step,
         ..LoaderOptions::default()
     };
     let mut loader = BatchLoader::new(dataset.clone(), &loader_options)?;
-    // The loader's stream is fixed by its seed: replaying the batches already used puts a
-    // resumed run on the very batches the continuous run would see.
-    for _ in 0..trainer.step {
-        loader.next_batch()?;
-    }
     let target_images = (options.kimg * 1000.0) as u64;
     let bar = if options.progress {
         ProgressBar::new(target_images)
@@ -308,7 +308,7 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         // The untrained generator's figures: where every curve starts.
         let line = e.evaluate(&trainer, &dataset)?;
         evaluating.set(evaluating.get() + std::time::Duration::from_secs_f64(line.seconds));
-        writeln!(metrics_file, "{}", serde_json::to_string(&line)?)?;
+        append_json_line(&mut metrics_file, &metrics_path, &line)?;
     }
     // The run's last snapshot is skipped when a periodic one fell on the same image.
     let mut last_snapshot = None;
@@ -321,7 +321,7 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         if let Some(e) = evaluator.as_mut() {
             let line = e.evaluate(trainer, &dataset)?;
             evaluating.set(evaluating.get() + std::time::Duration::from_secs_f64(line.seconds));
-            writeln!(log, "{}", serde_json::to_string(&line)?)?;
+            append_json_line(log, &metrics_path, &line)?;
         }
         Ok(())
     };
@@ -341,7 +341,7 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         let mut metrics = trainer.train_step(&batch.images, &batch.cameras, &batch.bodies)?;
         metrics.sec_per_kimg =
             step_started.elapsed().as_secs_f64() * 1000.0 / config.train.batch_size as f64;
-        writeln!(metrics_file, "{}", serde_json::to_string(&metrics)?)?;
+        append_json_line(&mut metrics_file, &metrics_path, &metrics)?;
         bar.set_position(trainer.images_seen.min(target_images));
         bar.set_message(format!(
             "kimg {:.2} G {:.3} D {:.3} R1 {:.3} eik {:.3} prior {:.4} {:.0} s/kimg",
