@@ -130,6 +130,11 @@ pub struct GeneratorConfig {
     /// Tighten each ray's near/far to where it passes within `cull_margin` of the posed
     /// body (found by a cheap vertex-distance pass), so the samples concentrate there.
     pub body_guided_bounds: bool,
+    /// Where the per-sample body geometry is computed (`--geometry`); absent: the
+    /// default for the device (`device` on CUDA, `engine` on the CPU). A run-time
+    /// choice, kept with the config like the other render switches.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometry_backend: Option<crate::model::device_geometry::GeometryBackend>,
     /// Background of the feature image (raw RGB in [−1, 1] for the first three channels),
     /// grey, unless `background_rgb` is given.
     pub background: f32,
@@ -290,6 +295,7 @@ impl Config {
                 cull_margin: 0.1,
                 cull_empty_samples: true,
                 body_guided_bounds: true,
+                geometry_backend: None,
                 background: 1.0,
                 background_rgb: None,
                 bf16_synthesis_blocks: 4,

@@ -78,6 +78,7 @@ fn draw(s: &Scene, resolution: i64, cull: bool) -> Rendered {
         switches: RenderSwitches {
             cull,
             body_guided_bounds: true,
+            geometry: None,
         },
     };
     let batch = FieldBatch {

@@ -4,6 +4,7 @@
 //! deformation Δx̄ = MLP(Embed(x), w, p) (`deformation.rs`) adds what the body cannot
 //! explain (cloth, hair): x̄ = x̄' + Δx̄.
 
+use super::device_geometry::Skinning;
 use super::neural_field::FieldBatch;
 use anyhow::Result;
 use avatargen_body::canonical::observation_to_canonical;
@@ -110,13 +111,13 @@ pub struct CanonicalPoints {
 }
 
 /// x̄ for samples `x` (M, 3) of body `b` of `batch`, whose nearest posed vertices are
-/// `lookup`. Differentiable in x and in the deformation network (the look-up itself is
+/// `lookup` (from either geometry backend). Differentiable in x and in the deformation network (the look-up itself is
 /// held fixed).
 pub fn canonical_mapping(
     batch: &FieldBatch,
     b: usize,
     x: &Tensor,
-    lookup: &NearestVertices,
+    lookup: &dyn Skinning,
 ) -> CanonicalPoints {
     let context = batch.context;
     let bodies = batch.bodies;

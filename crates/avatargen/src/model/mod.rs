@@ -5,7 +5,8 @@
 //! - [`triplane`]: sampling the canonical tri-plane F(x̄);
 //! - [`canonical_mapping`]: x̄ = LBS⁻¹(x) + Δx̄; [`deformation`]: the Δx̄ network;
 //! - [`body_sdf`]: d_o(x) of the posed body; [`body_context`]: the posed bodies of a
-//!   batch and their spatial structures;
+//!   batch and their spatial structures; [`device_geometry`]: the same look-ups in
+//!   tensor operations (the `device` geometry backend);
 //! - [`neural_field`]: d = d_o + Δd, σ with a learnable α, colour features, evaluated
 //!   at observation-space points; [`decoders`]: the two MLPs on tri-plane features;
 //! - [`superres`]: EG3D's super-resolution of the feature image.
@@ -15,6 +16,7 @@ pub mod body_sdf;
 pub mod canonical_mapping;
 pub mod decoders;
 pub mod deformation;
+pub mod device_geometry;
 pub mod generator;
 pub mod input;
 pub mod loaded;
@@ -23,6 +25,7 @@ pub mod superres;
 pub mod triplane;
 
 pub use body_context::{BodyContext, PosedBodies};
+pub use device_geometry::GeometryBackend;
 pub use generator::{GenerateOptions, Generator, GeneratorOutput};
 pub use input::{latent, CameraLabel, GeneratorInput};
 pub use loaded::{LoadedGenerator, Weights};

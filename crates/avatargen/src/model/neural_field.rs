@@ -9,6 +9,7 @@ use super::body_sdf::{points_tensor, ClosestSurface};
 use super::canonical_mapping::{canonical_mapping, NearestVertices};
 use super::decoders::{ColourDecoder, SdfDecoder};
 use super::deformation::ResidualDeformation;
+use super::device_geometry::{nearest_vertices, BodySdfSource, DeviceBody, Skinning};
 use super::triplane::sample_triplane;
 use crate::config::{BodySdfGuidance, Config, GeneratorConfig, GeometryMode, PriorSpace};
 use crate::timing::{stage, Stage};
@@ -158,8 +159,8 @@ impl FieldBatch<'_> {
         &self,
         b: usize,
         x: &Tensor,
-        lookup: &NearestVertices,
-        closest: &ClosestSurface,
+        lookup: &dyn Skinning,
+        closest: &dyn BodySdfSource,
     ) -> Result<FieldValues> {
         let body_sdf = stage(Stage::BodySdf, || closest.body_sdf(x));
         let mapped = stage(Stage::CanonicalMapping, || {
@@ -208,11 +209,31 @@ impl FieldBatch<'_> {
         points: &[Vec3],
         requires_grad: bool,
     ) -> Result<(Tensor, Tensor, Tensor)> {
-        let lookup =
-            NearestVertices::find(&self.bodies.trees[b], points, self.field.cfg.knn_k, None)?;
-        let closest = ClosestSurface::find(&self.bodies.bvhs[b], points)?;
+        self.at_points_with(b, points, requires_grad, None)
+    }
+
+    /// [`FieldBatch::at_points`] with the geometry of the device backend when `device`
+    /// holds body `b`'s ([`DeviceBody`]), of the engine otherwise.
+    pub fn at_points_with(
+        &self,
+        b: usize,
+        points: &[Vec3],
+        requires_grad: bool,
+        device: Option<&DeviceBody>,
+    ) -> Result<(Tensor, Tensor, Tensor)> {
         let x = points_tensor(points, self.planes.device()).set_requires_grad(requires_grad);
-        let values = self.values(b, &x, &lookup, &closest)?;
+        let k = self.field.cfg.knn_k;
+        let values = match device {
+            Some(body) => {
+                let lookup = nearest_vertices(&body.vertices, &x, k, None)?;
+                self.values(b, &x, &lookup, &body.grid)?
+            }
+            None => {
+                let lookup = NearestVertices::find(&self.bodies.trees[b], points, k, None)?;
+                let closest = ClosestSurface::find(&self.bodies.bvhs[b], points)?;
+                self.values(b, &x, &lookup, &closest)?
+            }
+        };
         Ok((x, values.sdf, values.colour))
     }
 }

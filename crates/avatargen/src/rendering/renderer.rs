@@ -7,10 +7,12 @@
 //! sample is evaluated (the exact twin the tests compare against).
 
 use super::rays::{camera_rays, ray_box};
-use super::sampling::{body_band_bounds, select_samples, stratified_depths, RaySpans};
+use super::sampling::{
+    body_band_bounds, body_band_bounds_on_device, select_samples, stratified_depths, RaySpans,
+};
 use super::volume::{composite, compositing_weights};
 use crate::config::{Config, GeneratorConfig};
-use crate::model::body_sdf::points_tensor;
+use crate::model::device_geometry::{DeviceBody, GeometryBackend, GridSpec};
 use crate::model::neural_field::{FieldBatch, FieldValues};
 use crate::timing::{stage, Stage};
 use anyhow::Result;
@@ -26,6 +28,9 @@ pub struct RenderSwitches {
     /// Each ray's near/far tighten to where it passes within the cull margin of the
     /// posed body, so the samples concentrate there.
     pub body_guided_bounds: bool,
+    /// Where the nearest vertices and d_o are computed; `None`: the default for the
+    /// device the render runs on ([`GeometryBackend::default_for`]).
+    pub geometry: Option<GeometryBackend>,
 }
 
 impl From<&GeneratorConfig> for RenderSwitches {
@@ -33,6 +38,7 @@ impl From<&GeneratorConfig> for RenderSwitches {
         RenderSwitches {
             cull: g.cull_empty_samples,
             body_guided_bounds: g.body_guided_bounds,
+            geometry: g.geometry_backend,
         }
     }
 }
@@ -177,10 +183,23 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
     let mut samples = Vec::new();
     let rays = r * r;
     let chunk = options.ray_chunk.clamp(1, rays as usize) as i64;
+    let backend = GeometryBackend::resolve(options.switches.geometry, cameras.device());
     for b in 0..batch.batch_size() {
         let (lo, hi) = batch
             .bodies
             .box_tensors(b, cfg.ray_box_margin, cameras.device());
+        let device_body = match backend {
+            GeometryBackend::Engine => None,
+            GeometryBackend::Device => Some(stage(Stage::Posing, || {
+                DeviceBody::new(
+                    batch.bodies,
+                    b,
+                    cfg.ray_box_margin,
+                    &GridSpec::for_cull_margin(cfg.cull_margin),
+                    cameras.device(),
+                )
+            })?),
+        };
         let mut body_features = Vec::new();
         let mut body_depths = Vec::new();
         let mut body_opacities = Vec::new();
@@ -193,14 +212,20 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
             let mut spans = RaySpans { near, far, hit };
             if options.switches.body_guided_bounds {
                 let radius = cfg.cull_margin + batch.context.max_edge_length;
-                spans = stage(Stage::RayBounds, || {
-                    body_band_bounds(&batch.bodies.trees[b], &o, &d, &spans, per_ray, radius)
+                spans = stage(Stage::RayBounds, || match &device_body {
+                    Some(body) => {
+                        body_band_bounds_on_device(&body.vertices, &o, &d, &spans, per_ray, radius)
+                    }
+                    None => {
+                        body_band_bounds(&batch.bodies.trees[b], &o, &d, &spans, per_ray, radius)
+                    }
                 })?;
             }
             let (t, deltas) = stratified_depths(&spans.near, &spans.far, per_ray, options.jitter);
             let deltas = deltas * spans.hit.to_kind(Kind::Float).unsqueeze(1);
             let points = (o.unsqueeze(1) + d.unsqueeze(1) * t.unsqueeze(-1)).view([-1, 3]);
-            let evaluated = evaluate_samples(batch, b, &points, &spans.hit, options)?;
+            let evaluated =
+                evaluate_samples(batch, b, &points, &spans.hit, options, device_body.as_ref())?;
             counts.evaluated += evaluated.count;
             counts.total += points.size()[0] as usize;
             let (colour, depth, opacity) = stage(Stage::Integration, || {
@@ -275,14 +300,15 @@ fn evaluate_samples(
     points: &Tensor,
     hit: &Tensor,
     options: &RenderOptions,
+    device_body: Option<&DeviceBody>,
 ) -> Result<Evaluated> {
     let device = points.device();
     let total = points.size()[0];
     let channels = batch.field.config().feature_channels as i64;
-    let selected = select_samples(batch, b, points, hit, options.switches.cull)?;
+    let selected = select_samples(batch, b, points, hit, options.switches.cull, device_body)?;
     let sigma_all = Tensor::zeros([total], (Kind::Float, device));
     let features_all = Tensor::zeros([total, channels], (Kind::Float, device));
-    if selected.index.is_empty() {
+    if selected.count == 0 {
         return Ok(Evaluated {
             sigma: sigma_all,
             features: features_all,
@@ -290,9 +316,9 @@ fn evaluate_samples(
             samples: options.sample_data.then(|| SampleData::empty(device)),
         });
     }
-    let x = points_tensor(&selected.points, device).set_requires_grad(options.sample_data);
-    let values = batch.values(b, &x, &selected.lookup, &selected.closest)?;
-    let index = Tensor::from_slice(&selected.index).to_device(device);
+    let x = selected.points.set_requires_grad(options.sample_data);
+    let values = batch.values(b, &x, selected.lookup.as_ref(), selected.closest.as_ref())?;
+    let index = selected.index;
     let sigma = sigma_all.index_put(&[Some(&index)], &values.sigma, false);
     let features = features_all.index_put(&[Some(&index)], &values.colour, false);
     let samples = if options.sample_data {
@@ -317,7 +343,7 @@ fn evaluate_samples(
     Ok(Evaluated {
         sigma,
         features,
-        count: selected.index.len(),
+        count: selected.count,
         samples,
     })
 }

@@ -8,7 +8,9 @@
 //! every vertex is farther than the margin from every triangle.
 
 use crate::model::body_sdf::ClosestSurface;
+use crate::model::body_sdf::points_tensor;
 use crate::model::canonical_mapping::NearestVertices;
+use crate::model::device_geometry::{nearest_vertices, BodySdfSource, DeviceBody, Skinning};
 use crate::model::neural_field::FieldBatch;
 use crate::timing::{stage, Stage};
 use anyhow::Result;
@@ -96,19 +98,73 @@ pub fn body_band_bounds(
     })
 }
 
-/// The samples of a chunk that go through the networks, with their look-ups.
+/// `body_band_bounds` in tensor operations (the device backend): the same pass, with
+/// the nearest vertex by brute force against `vertices` (V, 3), so the same bounds.
+pub fn body_band_bounds_on_device(
+    vertices: &Tensor,
+    origins: &Tensor,
+    dirs: &Tensor,
+    spans: &RaySpans,
+    samples: i64,
+    radius: f32,
+) -> Result<RaySpans> {
+    let (t, _) = stratified_depths(&spans.near, &spans.far, samples, false);
+    let rays = t.size()[0];
+    let points = (origins.unsqueeze(1) + dirs.unsqueeze(1) * t.unsqueeze(-1)).view([-1, 3]);
+    let lookup = nearest_vertices(vertices, &points, 1, Some(radius))?;
+    let near_body = lookup
+        .is_near()
+        .view([rays, samples])
+        .logical_and(&spans.hit.unsqueeze(1));
+    let any = near_body.any_dim(1, false);
+    // argmax gives the first of equal maxima: the first (last, flipped) sample in band.
+    let as_int = near_body.to_kind(Kind::Int64);
+    let first = as_int.argmax(1, true);
+    let last = (samples - 1) - as_int.flip([1]).argmax(1, true);
+    let step = (&spans.far - &spans.near) / samples as f64;
+    let near = (t.gather(1, &first, false).squeeze_dim(1) - &step).maximum(&spans.near);
+    let far = (t.gather(1, &last, false).squeeze_dim(1) + &step).minimum(&spans.far);
+    let hit = any.logical_and(&far.gt_tensor(&near));
+    let zero = near.zeros_like();
+    Ok(RaySpans {
+        near: near.where_self(&hit, &zero),
+        far: far.where_self(&hit, &zero),
+        hit,
+    })
+}
+
+/// The samples of a chunk that go through the networks, with their look-ups (from
+/// either geometry backend).
 pub struct SelectedSamples {
-    pub points: Vec<Vec3>,
-    /// Index of each selected sample among the chunk's samples.
-    pub index: Vec<i64>,
-    pub lookup: NearestVertices,
-    pub closest: ClosestSurface,
+    /// Positions (M, 3) on the chunk's device, detached.
+    pub points: Tensor,
+    /// Index (M,) (Int64) of each selected sample among the chunk's samples.
+    pub index: Tensor,
+    /// M.
+    pub count: usize,
+    pub lookup: Box<dyn Skinning>,
+    pub closest: Box<dyn BodySdfSource>,
 }
 
 /// Of the samples `points` (S, 3) of rays `hit` (R,) of body `b`, those on rays that
 /// hit, and with `cull` only those within the cull margin of the surface; every one
-/// with its nearest vertices and closest surface point.
+/// with its nearest vertices and closest surface point. With `device` (body `b`'s
+/// [`DeviceBody`]) the look-ups are the device backend's, otherwise the engine's.
 pub fn select_samples(
+    batch: &FieldBatch,
+    b: usize,
+    points: &Tensor,
+    hit: &Tensor,
+    cull: bool,
+    device: Option<&DeviceBody>,
+) -> Result<SelectedSamples> {
+    match device {
+        Some(body) => select_samples_on_device(batch, body, points, hit, cull),
+        None => select_samples_by_engine(batch, b, points, hit, cull),
+    }
+}
+
+fn select_samples_by_engine(
     batch: &FieldBatch,
     b: usize,
     points: &Tensor,
@@ -142,11 +198,59 @@ pub fn select_samples(
         } else {
             (0..near.len()).collect()
         };
+        let device = points.device();
+        let kept_points: Vec<Vec3> = kept.iter().map(|&i| near_points[i]).collect();
+        let index: Vec<i64> = kept.iter().map(|&i| candidates[near[i]] as i64).collect();
         Ok(SelectedSamples {
-            points: kept.iter().map(|&i| near_points[i]).collect(),
-            index: kept.iter().map(|&i| candidates[near[i]] as i64).collect(),
-            lookup: lookup.select(&kept.iter().map(|&i| near[i]).collect::<Vec<_>>()),
-            closest: closest.select(&kept),
+            points: points_tensor(&kept_points, device),
+            index: Tensor::from_slice(&index).to_device(device),
+            count: kept.len(),
+            lookup: Box::new(lookup.select(&kept.iter().map(|&i| near[i]).collect::<Vec<_>>())),
+            closest: Box::new(closest.select(&kept)),
+        })
+    })
+}
+
+/// The device backend's selection: the same rule (on a hit ray; with `cull`, a vertex
+/// within margin + longest edge and |d_o| < margin), with d_o from the body's grid,
+/// which is looked at first so that the brute-force k-NN runs on the kept samples only.
+fn select_samples_on_device(
+    batch: &FieldBatch,
+    body: &DeviceBody,
+    points: &Tensor,
+    hit: &Tensor,
+    cull: bool,
+) -> Result<SelectedSamples> {
+    let cfg = batch.field.config();
+    let per_ray = cfg.samples_per_ray as i64;
+    let points = points.detach();
+    let rays = hit.size()[0];
+    let candidates = hit
+        .unsqueeze(1)
+        .expand([rays, per_ray], false)
+        .reshape([-1])
+        .nonzero()
+        .squeeze_dim(1);
+    let mut kept = candidates;
+    if cull {
+        kept = stage(Stage::BodySdf, || {
+            let d = body.grid.sample(&points.index_select(0, &kept));
+            let inside = d.abs().lt(f64::from(cfg.cull_margin));
+            kept.index_select(0, &inside.nonzero().squeeze_dim(1))
+        });
+    }
+    stage(Stage::CanonicalMapping, || {
+        let radius = cull.then_some(cfg.cull_margin + batch.context.max_edge_length);
+        let kept_points = points.index_select(0, &kept);
+        let lookup = nearest_vertices(&body.vertices, &kept_points, cfg.knn_k, radius)?;
+        let near = lookup.is_near().nonzero().squeeze_dim(1);
+        let index = kept.index_select(0, &near);
+        Ok(SelectedSamples {
+            points: kept_points.index_select(0, &near),
+            count: index.size()[0] as usize,
+            index,
+            lookup: Box::new(lookup.select(&near)),
+            closest: Box::new(body.grid.shallow_clone()),
         })
     })
 }
