@@ -130,10 +130,12 @@ pub struct GeneratorConfig {
     /// Tighten each ray's near/far to where it passes within `cull_margin` of the posed
     /// body (found by a cheap vertex-distance pass), so the samples concentrate there.
     pub body_guided_bounds: bool,
-    /// Where the per-sample body geometry is computed (`--geometry`); absent: the
+    /// Where the per-sample body geometry is computed (`--geometry`); `None`: the
     /// default for the device (`device` on CUDA, `engine` on the CPU). A run-time
-    /// choice, kept with the config like the other render switches.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// choice of the machine, not of the model: never saved with a config, so a
+    /// checkpoint trained on a GPU renders with the engine on a CPU, and resuming a run
+    /// with another backend is not a config change.
+    #[serde(skip)]
     pub geometry_backend: Option<crate::model::device_geometry::GeometryBackend>,
     /// Background of the feature image (raw RGB in [−1, 1] for the first three channels),
     /// grey, unless `background_rgb` is given.

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use avatargen::apps;
 use avatargen::config::Config;
-use avatargen::model::LoadedGenerator;
+use avatargen::model::{GeometryBackend, LoadedGenerator};
 use avatargen_body::BodyPose;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -136,6 +136,11 @@ struct TrainArgs {
     /// Generated images per snapshot evaluation.
     #[arg(long, default_value_t = 256)]
     metrics_num: usize,
+    /// Where the body geometry of each sample is computed: `engine` or `device` (see
+    /// `generate --help`). Default: `device` on CUDA, `engine` on the CPU. Not saved
+    /// with the run: a resumed run takes its own.
+    #[arg(long, value_parser = parse_geometry)]
+    geometry: Option<GeometryBackend>,
     /// Real images the snapshot evaluations compare with (the dataset's first).
     #[arg(long, default_value_t = 1000)]
     metrics_real: usize,
@@ -291,6 +296,9 @@ enum BenchWhat {
         /// Also time the full paper config (final 512²), not only EG3D's sizes.
         #[arg(long)]
         full: bool,
+        /// Time only this geometry backend (default: a row for each).
+        #[arg(long, value_parser = parse_geometry)]
+        geometry: Option<GeometryBackend>,
     },
     /// Seconds per thousand training images (R1 amortised) and peak memory.
     Training {
@@ -302,6 +310,9 @@ enum BenchWhat {
         /// Timed steps after the first (which computes R1).
         #[arg(long, default_value_t = 3)]
         steps: usize,
+        /// Time only this geometry backend (default: a row for each).
+        #[arg(long, value_parser = parse_geometry)]
+        geometry: Option<GeometryBackend>,
     },
     /// k-NN and signed-distance queries per second beside brute force with tch.
     Geometry {
@@ -324,15 +335,34 @@ struct ModelSource {
     /// `tiny`, `paper` or a config JSON (with --random-init).
     #[arg(long, default_value = "tiny")]
     config: String,
+    /// Where the body geometry of each sample is computed: `engine` (k-d tree and BVH
+    /// on the CPU, exact) or `device` (tensor operations where the networks run).
+    /// Default: `device` on CUDA, `engine` on the CPU.
+    #[arg(long, value_parser = parse_geometry)]
+    geometry: Option<GeometryBackend>,
 }
 
 impl ModelSource {
     fn load(&self) -> Result<LoadedGenerator> {
         let device = tch::Device::cuda_if_available();
-        match &self.checkpoint {
+        let mut model = match &self.checkpoint {
             Some(path) => LoadedGenerator::load(path, device),
             None => LoadedGenerator::random_init(&Config::named(&self.config)?, 0, device),
-        }
+        }?;
+        model.set_geometry_backend(self.geometry);
+        Ok(model)
+    }
+}
+
+fn parse_geometry(text: &str) -> Result<GeometryBackend, String> {
+    text.parse().map_err(|e: anyhow::Error| e.to_string())
+}
+
+/// The backends a benchmark times: the one asked for, or both.
+fn bench_backends(choice: Option<GeometryBackend>) -> Vec<GeometryBackend> {
+    match choice {
+        Some(backend) => vec![backend],
+        None => vec![GeometryBackend::Engine, GeometryBackend::Device],
     }
 }
 
@@ -859,6 +889,8 @@ fn main() -> Result<()> {
                     args.out.display()
                 );
             }
+            let mut config = config;
+            config.generator.geometry_backend = args.geometry;
             let options = avatargen::training::TrainOptions {
                 data: args.data,
                 out: args.out,
@@ -977,13 +1009,19 @@ fn evaluate(args: Box<EvalArgs>) -> Result<()> {
 fn bench(what: BenchWhat) -> Result<()> {
     let device = tch::Device::cuda_if_available();
     match what {
-        BenchWhat::Generator { repeats, full } => {
+        BenchWhat::Generator {
+            repeats,
+            full,
+            geometry,
+        } => {
             let mut rows = Vec::new();
             for config in apps::bench::generator::generator_configs(full) {
-                eprintln!("timing {} ...", config.name);
-                rows.push(apps::bench::generator::bench_generator(
-                    &config, repeats, device,
-                )?);
+                for backend in bench_backends(geometry) {
+                    eprintln!("timing {} with the {backend} geometry ...", config.name);
+                    rows.push(apps::bench::generator::bench_generator(
+                        &config, repeats, device, backend,
+                    )?);
+                }
             }
             println!("generator, batch 1, on {device:?} (medians of {repeats}):");
             print!("{}", apps::bench::generator::generator_table(&rows));
@@ -992,12 +1030,23 @@ fn bench(what: BenchWhat) -> Result<()> {
             config,
             batch,
             steps,
+            geometry,
         } => {
-            let config = Config::named(&config)?;
-            eprintln!("timing {} training steps of {} ...", steps + 2, config.name);
-            let row = apps::bench::training::bench_training(&config, batch, steps, device)?;
+            let mut config = Config::named(&config)?;
+            let mut rows = Vec::new();
+            for backend in bench_backends(geometry) {
+                eprintln!(
+                    "timing {} training steps of {} with the {backend} geometry ...",
+                    steps + 2,
+                    config.name
+                );
+                config.generator.geometry_backend = Some(backend);
+                rows.push(apps::bench::training::bench_training(
+                    &config, batch, steps, device,
+                )?);
+            }
             println!("training on {device:?}:");
-            print!("{}", apps::bench::training::training_table(&[row]));
+            print!("{}", apps::bench::training::training_table(&rows));
         }
         BenchWhat::Geometry { points } => {
             let rows = apps::bench::geometry::run(points)?;

@@ -3,7 +3,8 @@
 
 use super::cameras::portrait_camera;
 use crate::model::neural_field::canonical_field_at_points;
-use crate::model::{FieldBatch, GeneratorInput, LoadedGenerator, PosedBodies};
+use crate::model::device_geometry::{DeviceBody, GridSpec};
+use crate::model::{FieldBatch, GeneratorInput, GeometryBackend, LoadedGenerator, PosedBodies};
 use crate::stylegan::NoiseMode;
 use anyhow::Result;
 use avatargen_body::tensors::tensor_to_vec_f32;
@@ -72,6 +73,18 @@ pub fn extract(
         MeshSpace::Posed(_) => Some(PosedBodies::new(&model.context, &input.body)?),
         MeshSpace::Canonical => None,
     };
+    // With the device backend the posed body's d_o and nearest vertices come from its
+    // grid and vertices on the device (the canonical body has no such backend).
+    let device_body = match (&bodies, GeometryBackend::resolve(cfg.geometry_backend, device)) {
+        (Some(bodies), GeometryBackend::Device) => Some(DeviceBody::new(
+            bodies,
+            0,
+            cfg.ray_box_margin,
+            &GridSpec::for_cull_margin(cfg.cull_margin),
+            device,
+        )?),
+        _ => None,
+    };
     // The body's own BVH gives the SDF outside the band; both are built already.
     let (bvh, (lo, hi)) = match &bodies {
         Some(bodies) => (&bodies.bvhs[0], bodies.bounds[0]),
@@ -121,7 +134,7 @@ pub fn extract(
                 w: &w,
                 body_vectors: &input.body,
             }
-            .at_points(0, chunk, false)
+            .at_points_with(0, chunk, false, device_body.as_ref())
             .map(|(_, sdf, colour)| (sdf, colour)),
             None => {
                 canonical_field_at_points(&model.generator.field, &model.context, &planes, chunk)

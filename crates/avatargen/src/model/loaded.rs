@@ -73,6 +73,12 @@ impl LoadedGenerator {
         )
     }
 
+    /// Renders (and meshes) of this model compute the body geometry with `backend`
+    /// (`None`: the default for the model's device).
+    pub fn set_geometry_backend(&mut self, backend: Option<super::GeometryBackend>) {
+        self.generator.config.generator.geometry_backend = backend;
+    }
+
     pub fn config(&self) -> &Config {
         &self.generator.config
     }

@@ -246,6 +246,8 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         }
         Trainer::new(&config, options.seed, options.device)?
     };
+    // The geometry backend is the machine's choice, not saved with the run.
+    trainer.config.generator.geometry_backend = options.config.generator.geometry_backend;
     let labels = dataset.labels_digest();
     if let Some(saved) = &trainer.data_labels {
         anyhow::ensure!(

@@ -1,10 +1,13 @@
 //! `avatargen bench generator`: forward and forward+backward time per image, split by
-//! stage ([`crate::timing`]), so we see where the time goes.
+//! stage ([`crate::timing`]), so we see where the time goes; a row per geometry backend,
+//! the device backend's with its agreement with the engine's render.
 
 use super::median;
 use crate::apps::cameras::portrait_camera;
 use crate::config::Config;
-use crate::model::{GenerateOptions, GeneratorInput, LoadedGenerator, PosedBodies};
+use crate::model::{
+    GenerateOptions, GeneratorInput, GeneratorOutput, GeometryBackend, LoadedGenerator, PosedBodies,
+};
 use crate::stylegan::NoiseMode;
 use crate::timing::{self, Stage, StageTimes};
 use anyhow::Result;
@@ -68,11 +71,46 @@ pub struct GeneratorBench {
     /// The stage split of the median forward pass.
     pub stages: StageTimes,
     pub evaluated_fraction: f64,
+    pub geometry: GeometryBackend,
+    /// With the device backend: its render against the engine's of the same input.
+    pub agreement: Option<RenderAgreement>,
+}
+
+/// How far one render is from another of the same input (inference options, constant
+/// noise, so the only difference is the geometry backend).
+#[derive(Debug, Clone, Copy)]
+pub struct RenderAgreement {
+    /// Mean |Δ| of the final image, in [−1, 1] units.
+    pub image: f64,
+    /// Mean |Δ| of the mask (opacity).
+    pub mask: f64,
+    /// Largest |Δ| of the raw RGB, in [−1, 1] units.
+    pub raw_max: f64,
+}
+
+impl RenderAgreement {
+    pub fn between(a: &GeneratorOutput, b: &GeneratorOutput) -> RenderAgreement {
+        let mean = |x: &Tensor, y: &Tensor| (x - y).abs().mean(Kind::Float).double_value(&[]);
+        RenderAgreement {
+            image: mean(&a.image, &b.image),
+            mask: mean(&a.mask, &b.mask),
+            raw_max: (&a.raw_rgb - &b.raw_rgb).abs().max().double_value(&[]),
+        }
+    }
 }
 
 /// Times `repeats` forward passes (inference options, but random noise) and
-/// forward+backward passes (training options) of batch 1, reporting medians.
-pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Result<GeneratorBench> {
+/// forward+backward passes (training options) of batch 1 with the `geometry` backend,
+/// reporting medians.
+pub fn bench_generator(
+    config: &Config,
+    repeats: usize,
+    device: Device,
+    geometry: GeometryBackend,
+) -> Result<GeneratorBench> {
+    let mut config = config.clone();
+    config.generator.geometry_backend = Some(geometry);
+    let config = &config;
     let model = LoadedGenerator::random_init(config, 0, device)?;
     let pose = asset_pose("walk")?;
     let body = pose.to_vector();
@@ -126,6 +164,20 @@ pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Resul
         planes.mean(Kind::Float).backward();
         synthesis_both.push(started.elapsed());
     }
+    let agreement = match geometry {
+        GeometryBackend::Engine => None,
+        GeometryBackend::Device => {
+            let render = |backend| {
+                let mut options = GenerateOptions::inference(config, 1.0);
+                options.render.resolution = resolution;
+                options.render.switches.geometry = Some(backend);
+                tch::no_grad(|| model.generator.forward(&model.context, &input, &options))
+            };
+            let reference = render(GeometryBackend::Engine)?;
+            let ours = render(GeometryBackend::Device)?;
+            Some(RenderAgreement::between(&ours, &reference))
+        }
+    };
     // The first pass of each kind warms allocators and caches; it does not count.
     forward.remove(0);
     both.remove(0);
@@ -139,6 +191,8 @@ pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Resul
         synthesis_forward_backward: median(synthesis_both),
         stages: stages[stages.len() / 2],
         evaluated_fraction: evaluated,
+        geometry,
+        agreement,
     })
 }
 
@@ -146,18 +200,19 @@ pub fn bench_generator(config: &Config, repeats: usize, device: Device) -> Resul
 pub fn generator_table(rows: &[GeneratorBench]) -> String {
     use std::fmt::Write;
     let mut out = format!(
-        "{:<16} {:>9} {:>9} {:>9} |",
-        "config", "fwd s", "fwd+bwd s", "synth f+b"
+        "{:<16} {:<8} {:>9} {:>9} {:>9} |",
+        "config", "geometry", "fwd s", "fwd+bwd s", "synth f+b"
     );
     for stage in Stage::ALL {
         let _ = write!(out, " {:>8}", stage.label());
     }
-    out.push_str(" | eval%\n");
+    out.push_str(" | eval% | vs engine: image, mask mean |Δ|, raw max |Δ|\n");
     for r in rows {
         let _ = write!(
             out,
-            "{:<16} {:>9.3} {:>9.3} {:>9.3} |",
+            "{:<16} {:<8} {:>9.3} {:>9.3} {:>9.3} |",
             r.name,
+            r.geometry.name(),
             r.forward.as_secs_f64(),
             r.forward_backward.as_secs_f64(),
             r.synthesis_forward_backward.as_secs_f64(),
@@ -166,7 +221,17 @@ pub fn generator_table(rows: &[GeneratorBench]) -> String {
             let ms = format!("{:.0}ms", r.stages.get(stage).as_secs_f64() * 1e3);
             let _ = write!(out, " {ms:>8}");
         }
-        let _ = writeln!(out, " | {:>5.1}%", 100.0 * r.evaluated_fraction);
+        let _ = write!(out, " | {:>5.1}%", 100.0 * r.evaluated_fraction);
+        match r.agreement {
+            Some(a) => {
+                let _ = writeln!(
+                    out,
+                    " | {:.1e}, {:.1e}, {:.1e}",
+                    a.image, a.mask, a.raw_max
+                );
+            }
+            None => out.push_str(" | (reference)\n"),
+        }
     }
     out
 }

@@ -4,6 +4,7 @@
 use super::median;
 use crate::apps::cameras::portrait_camera;
 use crate::config::Config;
+use crate::model::GeometryBackend;
 use crate::model::PosedBodies;
 use crate::training::Trainer;
 use anyhow::Result;
@@ -28,6 +29,9 @@ pub struct TrainingBench {
     pub discriminator_half: Duration,
     /// Peak resident set of the process (Linux `VmHWM`), bytes; None elsewhere.
     pub peak_memory: Option<u64>,
+    /// The geometry backend the steps ran with (`config.generator.geometry_backend`,
+    /// or the device's default).
+    pub geometry: GeometryBackend,
 }
 
 /// Times `steps` training steps of `config` at `batch_size` on random images labelled
@@ -91,6 +95,7 @@ pub fn bench_training(
         generator_half: Duration::from_secs_f64(generator_half),
         discriminator_half: Duration::from_secs_f64(discriminator_half),
         peak_memory: peak_resident_memory(),
+        geometry: GeometryBackend::resolve(config.generator.geometry_backend, device),
     })
 }
 
@@ -106,8 +111,8 @@ pub fn peak_resident_memory() -> Option<u64> {
 pub fn training_table(rows: &[TrainingBench]) -> String {
     use std::fmt::Write;
     let mut out = format!(
-        "{:<10} {:>6} {:>12} {:>8} {:>8} {:>12} {:>12} {:>10}\n",
-        "config", "batch", "step s", "G s", "D s", "R1 step s", "sec/kimg", "peak RSS"
+        "{:<10} {:<8} {:>6} {:>12} {:>8} {:>8} {:>12} {:>12} {:>10}\n",
+        "config", "geometry", "batch", "step s", "G s", "D s", "R1 step s", "sec/kimg", "peak RSS"
     );
     for r in rows {
         let memory = r.peak_memory.map_or("-".to_string(), |b| {
@@ -115,8 +120,9 @@ pub fn training_table(rows: &[TrainingBench]) -> String {
         });
         let _ = writeln!(
             out,
-            "{:<10} {:>6} {:>12.3} {:>8.3} {:>8.3} {:>12.3} {:>12.0} {:>10}",
+            "{:<10} {:<8} {:>6} {:>12.3} {:>8.3} {:>8.3} {:>12.3} {:>12.0} {:>10}",
             r.name,
+            r.geometry.name(),
             r.batch_size,
             r.plain_step.as_secs_f64(),
             r.generator_half.as_secs_f64(),
