@@ -92,7 +92,10 @@ fn brute_force_nearest_vertices_match_the_k_d_tree_across_chunks() {
             let gap = (&w_device - &w_engine).abs().max().double_value(&[]);
             let offset_gap = (&o_device - &o_engine).abs().max().double_value(&[]);
             eprintln!("{name} k={k} r={radius:?}: skinning weights differ by at most {gap:e}, offsets {offset_gap:e}");
-            assert!(gap <= 1e-6 && offset_gap <= 1e-6, "{name} k = {k}: {gap} {offset_gap}");
+            assert!(
+                gap <= 1e-6 && offset_gap <= 1e-6,
+                "{name} k = {k}: {gap} {offset_gap}"
+            );
         }
     }
 }
@@ -206,10 +209,7 @@ fn grid_body_sdf_gradient_matches_finite_differences_and_differentiates_twice() 
         finite.push((plus - minus) / (2.0 * step));
     }
     let finite = Tensor::stack(&finite, 1);
-    let error = (&gradient.detach() - &finite)
-        .abs()
-        .max_dim(1, false)
-        .0;
+    let error = (&gradient.detach() - &finite).abs().max_dim(1, false).0;
     let errors = tensor_to_vec_f32(&error);
     let close = errors.iter().filter(|&&e| e < 0.02).count();
     eprintln!(
@@ -220,7 +220,10 @@ fn grid_body_sdf_gradient_matches_finite_differences_and_differentiates_twice() 
     // Near the surface the gradient is about a unit vector (the SDF's eikonal property).
     let norms = tensor_to_vec_f32(&gradient.detach().norm_scalaropt_dim(2, [1], false));
     let exact = bodies.bvhs[0]
-        .signed_distances(&tensor_to_points(&points), &SignedDistanceOptions::default())
+        .signed_distances(
+            &tensor_to_points(&points),
+            &SignedDistanceOptions::default(),
+        )
         .unwrap();
     let near: Vec<f32> = norms
         .iter()
@@ -229,7 +232,11 @@ fn grid_body_sdf_gradient_matches_finite_differences_and_differentiates_twice() 
         .map(|(n, _)| *n)
         .collect();
     let unit = near.iter().filter(|n| (**n - 1.0).abs() < 0.2).count();
-    assert!(unit as f64 >= 0.9 * near.len() as f64, "{unit} of {}", near.len());
+    assert!(
+        unit as f64 >= 0.9 * near.len() as f64,
+        "{unit} of {}",
+        near.len()
+    );
     // The eikonal loss differentiates ∇ₓd again: the gather-based sampling allows it.
     let again = Tensor::run_backward(&[gradient.square().sum(Kind::Float)], &[&x], false, false);
     assert!(again[0].isfinite().all().int64_value(&[]) == 1);
@@ -262,13 +269,18 @@ fn generator_renders_with_either_backend_agree() {
     let device = render(GeometryBackend::Device);
     let gap = |a: &Tensor, b: &Tensor| {
         let d = (a - b).abs();
-        (d.mean(Kind::Float).double_value(&[]), d.max().double_value(&[]))
+        (
+            d.mean(Kind::Float).double_value(&[]),
+            d.max().double_value(&[]),
+        )
     };
     let (mask_mean, mask_max) = gap(&engine.mask, &device.mask);
     let (raw_mean, raw_max) = gap(&engine.raw_rgb, &device.raw_rgb);
     let (image_mean, image_max) = gap(&engine.image, &device.image);
     let covered = engine.mask.gt(0.5).logical_and(&device.mask.gt(0.5));
-    let depth = (&engine.depth - &device.depth).abs().masked_select(&covered);
+    let depth = (&engine.depth - &device.depth)
+        .abs()
+        .masked_select(&covered);
     let (depth_mean, depth_max) = (
         depth.mean(Kind::Float).double_value(&[]),
         depth.max().double_value(&[]),
@@ -278,8 +290,20 @@ fn generator_renders_with_either_backend_agree() {
         engine.counts.evaluated, device.counts.evaluated
     );
     assert_eq!(engine.counts.total, device.counts.total);
-    assert!(mask_mean < 2e-3 && mask_max < 0.15, "mask {mask_mean} {mask_max}");
-    assert!(raw_mean < 2e-3 && raw_max < 0.15, "raw {raw_mean} {raw_max}");
-    assert!(image_mean < 3e-3 && image_max < 0.15, "image {image_mean} {image_max}");
-    assert!(depth_mean < 1e-3 && depth_max < 0.02, "depth {depth_mean} {depth_max}");
+    assert!(
+        mask_mean < 2e-3 && mask_max < 0.15,
+        "mask {mask_mean} {mask_max}"
+    );
+    assert!(
+        raw_mean < 2e-3 && raw_max < 0.15,
+        "raw {raw_mean} {raw_max}"
+    );
+    assert!(
+        image_mean < 3e-3 && image_max < 0.15,
+        "image {image_mean} {image_max}"
+    );
+    assert!(
+        depth_mean < 1e-3 && depth_max < 0.02,
+        "depth {depth_mean} {depth_max}"
+    );
 }

@@ -2,8 +2,8 @@
 //! canonical space, coloured by the colour branch.
 
 use super::cameras::portrait_camera;
-use crate::model::neural_field::canonical_field_at_points;
 use crate::model::device_geometry::{DeviceBody, GridSpec};
+use crate::model::neural_field::canonical_field_at_points;
 use crate::model::{FieldBatch, GeneratorInput, GeometryBackend, LoadedGenerator, PosedBodies};
 use crate::stylegan::NoiseMode;
 use anyhow::Result;
@@ -75,7 +75,10 @@ pub fn extract(
     };
     // With the device backend the posed body's d_o and nearest vertices come from its
     // grid and vertices on the device (the canonical body has no such backend).
-    let device_body = match (&bodies, GeometryBackend::resolve(cfg.geometry_backend, device)) {
+    let device_body = match (
+        &bodies,
+        GeometryBackend::resolve(cfg.geometry_backend, device),
+    ) {
         (Some(bodies), GeometryBackend::Device) => Some(DeviceBody::new(
             bodies,
             0,

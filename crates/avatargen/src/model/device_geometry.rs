@@ -226,9 +226,7 @@ impl Skinning for TensorNearest {
         let nearest = index.narrow(1, 0, 1).clamp_min(0).expand([m, k], false);
         let index = index.where_self(&far.logical_not(), &nearest);
         let d2 = self.distances_squared.to_device(device);
-        let inverse = (d2.sqrt() + 1e-6)
-            .reciprocal()
-            .masked_fill(&far, 0.0);
+        let inverse = (d2.sqrt() + 1e-6).reciprocal().masked_fill(&far, 0.0);
         let blend = (&inverse / inverse.sum_dim_intlist(1, true, Kind::Float)).unsqueeze(-1);
         let flat = index.reshape([-1]);
         let weights = (vertex_weights.index_select(0, &flat).view([m, k, -1]) * &blend)

@@ -7,8 +7,8 @@
 //! is conservative: a sample farther than margin + the template's longest edge from
 //! every vertex is farther than the margin from every triangle.
 
-use crate::model::body_sdf::ClosestSurface;
 use crate::model::body_sdf::points_tensor;
+use crate::model::body_sdf::ClosestSurface;
 use crate::model::canonical_mapping::NearestVertices;
 use crate::model::device_geometry::{nearest_vertices, BodySdfSource, DeviceBody, Skinning};
 use crate::model::neural_field::FieldBatch;

@@ -224,11 +224,7 @@ pub fn generator_table(rows: &[GeneratorBench]) -> String {
         let _ = write!(out, " | {:>5.1}%", 100.0 * r.evaluated_fraction);
         match r.agreement {
             Some(a) => {
-                let _ = writeln!(
-                    out,
-                    " | {:.1e}, {:.1e}, {:.1e}",
-                    a.image, a.mask, a.raw_max
-                );
+                let _ = writeln!(out, " | {:.1e}, {:.1e}, {:.1e}", a.image, a.mask, a.raw_max);
             }
             None => out.push_str(" | (reference)\n"),
         }
