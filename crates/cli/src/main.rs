@@ -299,6 +299,9 @@ enum BenchWhat {
         /// Time only this geometry backend (default: a row for each).
         #[arg(long, value_parser = parse_geometry)]
         geometry: Option<GeometryBackend>,
+        /// Time only the config of this name (`tiny`, `paper@128`, `paper@128 f32`, ...).
+        #[arg(long)]
+        only: Option<String>,
     },
     /// Seconds per thousand training images (R1 amortised) and peak memory.
     Training {
@@ -1013,9 +1016,15 @@ fn bench(what: BenchWhat) -> Result<()> {
             repeats,
             full,
             geometry,
+            only,
         } => {
             let mut rows = Vec::new();
-            for config in apps::bench::generator::generator_configs(full) {
+            let configs: Vec<Config> = apps::bench::generator::generator_configs(full)
+                .into_iter()
+                .filter(|c| only.as_ref().is_none_or(|name| c.name == *name))
+                .collect();
+            anyhow::ensure!(!configs.is_empty(), "--only {only:?} names no benchmark config");
+            for config in configs {
                 for backend in bench_backends(geometry) {
                     eprintln!("timing {} with the {backend} geometry ...", config.name);
                     rows.push(apps::bench::generator::bench_generator(
