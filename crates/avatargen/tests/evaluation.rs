@@ -243,7 +243,9 @@ fn a_generator_evaluation_runs_every_offline_metric_and_caches_real_features() {
     let dataset = Dataset::open(synthetic(), &OpenOptions::default()).unwrap();
     let loaded = LoadedGenerator::random_init(&Config::tiny(), 0, Device::Cpu).unwrap();
     let cache_dir = tempfile::tempdir().unwrap();
-    let metrics = Metric::parse_list("fd_vgg16,kid_vgg16,facefd_vgg16,depth_body,iou,pck").unwrap();
+    let metrics =
+        Metric::parse_list("fd_vgg16,kid_vgg16,facefd_vgg16,fd_vgg16_raw,depth_body,iou,pck")
+            .unwrap();
     let mut options = EvaluationOptions::new(metrics, 4);
     options.batch = 4;
     options.cache = Some(FeatureCache::new(cache_dir.path().to_path_buf()));
@@ -264,6 +266,14 @@ fn a_generator_evaluation_runs_every_offline_metric_and_caches_real_features() {
         assert_eq!(v.generated, 4, "{v:?}");
     }
     assert!(first.value(Metric::FdVgg16).unwrap() > 0.0);
+    // The raw render is another image than the final one: its own distance, from its own
+    // real features (the reals resized to the neural resolution).
+    let raw = first.value(Metric::FdVgg16Raw).unwrap();
+    assert!(raw > 0.0 && raw != first.value(Metric::FdVgg16).unwrap());
+    assert!(first
+        .timings
+        .iter()
+        .any(|t| t.stage == "real vgg16 raw features"));
     let iou = first.value(Metric::Iou).unwrap();
     assert!((0.0..=1.0).contains(&iou));
     let pck = first.value(Metric::Pck).unwrap();

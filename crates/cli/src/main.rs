@@ -202,7 +202,8 @@ struct EvalArgs {
     #[arg(long, requires = "real")]
     fake: Option<PathBuf>,
     /// Comma-separated: fid, kid, facefid (Inception); fd_vgg16, kid_vgg16,
-    /// facefd_vgg16 (VGG16, offline); depth (--depth-model), depth_body, iou.
+    /// facefd_vgg16 (VGG16, offline); fd_vgg16_raw (the same FD of the raw neural
+    /// render, before super-resolution); depth (--depth-model), depth_body, iou.
     #[arg(long, default_value = "fd_vgg16,kid_vgg16,facefd_vgg16,depth_body,iou")]
     metrics: String,
     /// Generated images (the paper: 50,000).

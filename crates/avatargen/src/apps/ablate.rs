@@ -314,6 +314,7 @@ fn heading(metric: Metric) -> &'static str {
         Metric::FdVgg16 => "FD-VGG16",
         Metric::KidVgg16 => "KID-VGG16",
         Metric::FaceFdVgg16 => "FaceFD-VGG16",
+        Metric::FdVgg16Raw => "FD-VGG16 (raw)",
         Metric::Depth => "Depth",
         Metric::DepthBody => "Depth (body)",
         Metric::Iou => "IoU",

@@ -291,12 +291,14 @@ pub fn evaluate_sharing_reals(
     dataset: &Dataset,
     networks: &Networks,
     options: &EvaluationOptions,
-    reals: &mut std::collections::BTreeMap<i64, RealFeatures>,
+    reals: &mut std::collections::BTreeMap<(i64, i64), RealFeatures>,
     bar: &ProgressBar,
 ) -> Result<EvaluationReport> {
     let resolution = model.config().generator.image_resolution as i64;
+    let options = &options.with_raw_resolution_of(&model.generator);
     let mut report = EvaluationReport::default();
-    let real = match reals.entry(resolution) {
+    // Keyed by both resolutions the real images are resized to.
+    let real = match reals.entry((resolution, options.raw_resolution.unwrap_or(0))) {
         std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
         std::collections::btree_map::Entry::Vacant(e) => e.insert(real_features(
             dataset,

@@ -8,6 +8,7 @@
 //! | `fid`, `kid` | Fréchet / kernel distance in Inception-v3 features | `--inception` |
 //! | `facefid` | FID of head crops (80² of 512², centred on the projected head joint) | `--inception` |
 //! | `fd_vgg16`, `kid_vgg16`, `facefd_vgg16` | the same in VGG16 features, offline | `make weights` |
+//! | `fd_vgg16_raw` | FD-VGG16 of the neural render's raw RGB (before super-resolution) against the real images resized to its resolution, as the dual discriminator sees them | `make weights` |
 //! | `depth` | the paper's Depth: normalised MSE against a monocular estimate | `--depth-model` |
 //! | `depth_body` | normalised MSE against the conditioning body's depth, in its mask | |
 //! | `iou` | rendered mask (opacity > 0.5) against the body's silhouette | |
@@ -44,6 +45,7 @@ pub enum Metric {
     FdVgg16,
     KidVgg16,
     FaceFdVgg16,
+    FdVgg16Raw,
     Depth,
     DepthBody,
     Iou,
@@ -61,16 +63,20 @@ pub enum Network {
 pub enum Crop {
     Full,
     Face,
+    /// The raw RGB of the neural render (before super-resolution); real images resized
+    /// down to its resolution.
+    Raw,
 }
 
 impl Metric {
-    pub const ALL: [Metric; 10] = [
+    pub const ALL: [Metric; 11] = [
         Metric::Fid,
         Metric::Kid,
         Metric::FaceFid,
         Metric::FdVgg16,
         Metric::KidVgg16,
         Metric::FaceFdVgg16,
+        Metric::FdVgg16Raw,
         Metric::Depth,
         Metric::DepthBody,
         Metric::Iou,
@@ -85,6 +91,7 @@ impl Metric {
             Metric::FdVgg16 => "fd_vgg16",
             Metric::KidVgg16 => "kid_vgg16",
             Metric::FaceFdVgg16 => "facefd_vgg16",
+            Metric::FdVgg16Raw => "fd_vgg16_raw",
             Metric::Depth => "depth",
             Metric::DepthBody => "depth_body",
             Metric::Iou => "iou",
@@ -99,6 +106,7 @@ impl Metric {
             Metric::FaceFid => Some((Network::Inception, Crop::Face)),
             Metric::FdVgg16 | Metric::KidVgg16 => Some((Network::Vgg16, Crop::Full)),
             Metric::FaceFdVgg16 => Some((Network::Vgg16, Crop::Face)),
+            Metric::FdVgg16Raw => Some((Network::Vgg16, Crop::Raw)),
             _ => None,
         }
     }
@@ -270,6 +278,9 @@ pub struct EvaluationOptions {
     /// Neural rendering resolution; `None`: the config's final one. Training sets its
     /// current one while the resolution still grows.
     pub neural_resolution: Option<i64>,
+    /// The resolution the real images are resized to for the raw-render metrics
+    /// (`fd_vgg16_raw`): the neural rendering resolution the generated raw images have.
+    pub raw_resolution: Option<i64>,
 }
 
 impl EvaluationOptions {
@@ -283,7 +294,22 @@ impl EvaluationOptions {
             cache: None,
             kid: KidOptions::default(),
             neural_resolution: None,
+            raw_resolution: None,
         }
+    }
+}
+
+impl EvaluationOptions {
+    /// These options with `raw_resolution` set, when unset, to the resolution
+    /// `generator` renders at under them.
+    pub fn with_raw_resolution_of(&self, generator: &Generator) -> Self {
+        let mut o = self.clone();
+        o.raw_resolution = o
+            .raw_resolution
+            .or(Some(o.neural_resolution.unwrap_or(
+                generator.config.generator.neural_resolution_final as i64,
+            )));
+        o
     }
 }
 
@@ -323,6 +349,7 @@ fn add_features(
     wanted: &[(Network, Crop)],
     networks: &Networks,
     images: &Tensor,
+    raw: Option<&Tensor>,
     centres: Option<&Tensor>,
     report: &mut EvaluationReport,
     side: &str,
@@ -337,6 +364,9 @@ fn add_features(
                 let centres = centres.expect("face crops need labels");
                 crop_resize(images, centres, c, c)
             }
+            Crop::Raw => raw
+                .expect("raw-render features need raw images")
+                .shallow_clone(),
         };
         let features = networks.features(network)?.features(&input)?;
         sets.entry((network, crop)).or_default().push(features);
@@ -349,6 +379,7 @@ fn add_features(
             match crop {
                 Crop::Full => "features",
                 Crop::Face => "face features",
+                Crop::Raw => "raw features",
             }
         );
         report.time(
@@ -398,6 +429,13 @@ pub fn real_features(
         Some(_) => Some(dataset_digest(dataset)?),
         None => None,
     };
+    let raw_resolution = if wanted.iter().any(|(_, c)| *c == Crop::Raw) {
+        Some(options.raw_resolution.ok_or_else(|| {
+            anyhow::anyhow!("the raw-render metrics need the neural rendering resolution")
+        })?)
+    } else {
+        None
+    };
     let key = |network: Network, crop: Crop| -> Result<Vec<String>> {
         let fingerprint = match networks.features(network)? {
             FeatureNetwork::Vgg16(_) => "vgg16_lpips".to_string(),
@@ -407,7 +445,10 @@ pub fn real_features(
             digest.clone().unwrap_or_default(),
             fingerprint,
             format!("{network:?}/{crop:?}"),
-            resolution.to_string(),
+            match crop {
+                Crop::Raw => raw_resolution.unwrap_or(resolution).to_string(),
+                _ => resolution.to_string(),
+            },
             count.to_string(),
         ])
     };
@@ -432,6 +473,7 @@ pub fn real_features(
     let indices: Vec<usize> = (0..count).collect();
     for chunk in indices.chunks(options.batch.max(1)) {
         let images = real_batch(dataset, chunk, resolution)?;
+        let raw = raw_resolution.map(|r| resize_bilinear_aa(&images, r));
         let centres = if missing.iter().any(|(_, c)| *c == Crop::Face) {
             let labels: Vec<&Label> = chunk.iter().map(|&i| &dataset.entry(i).label).collect();
             let bodies = pose_labels(&model, &labels)?;
@@ -444,6 +486,7 @@ pub fn real_features(
             &missing,
             networks,
             &images,
+            raw.as_ref(),
             centres.as_ref(),
             report,
             "real",
@@ -517,6 +560,7 @@ pub fn evaluate_generator(
 ) -> Result<EvaluationReport> {
     let mut report = EvaluationReport::default();
     let resolution = generator.config.generator.image_resolution as i64;
+    let options = &options.with_raw_resolution_of(generator);
     let real = real_features(
         dataset,
         context,
@@ -600,6 +644,17 @@ pub fn evaluate_generator_against(
         )?;
         let out = tch::no_grad(|| generator.forward(context, &input, &gen_options))?;
         let image = out.image.to_device(Device::Cpu);
+        let raw = out.raw_rgb.to_device(Device::Cpu);
+        if let Some(r) = options
+            .raw_resolution
+            .filter(|_| wanted.iter().any(|k| k.1 == Crop::Raw))
+        {
+            ensure!(
+                raw.size()[3] == r,
+                "the real raw-render features are at {r}², the generator renders at {}²",
+                raw.size()[3]
+            );
+        }
         report.time("generation", started.elapsed().as_secs_f64(), n);
 
         let started = Instant::now();
@@ -617,6 +672,7 @@ pub fn evaluate_generator_against(
             &wanted,
             networks,
             &image,
+            Some(&raw),
             centres.as_ref(),
             &mut report,
             "generated",
@@ -753,6 +809,7 @@ pub fn evaluate_folders(
                 &wanted,
                 networks,
                 &batch,
+                None,
                 None,
                 &mut report,
                 side,

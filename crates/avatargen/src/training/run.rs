@@ -84,6 +84,7 @@ impl SnapshotEvaluator {
         options.cache = Some(crate::evaluation::cache::FeatureCache::new(
             crate::evaluation::cache::default_cache_dir(),
         ));
+        options.raw_resolution = Some(trainer.neural_resolution());
         let resolution = trainer.config.generator.image_resolution as i64;
         let hidden = indicatif::ProgressBar::hidden();
         let real = real_features(
@@ -105,6 +106,24 @@ impl SnapshotEvaluator {
     fn evaluate(&mut self, trainer: &Trainer, dataset: &Dataset) -> Result<SnapshotEvaluation> {
         let started = Instant::now();
         self.options.neural_resolution = Some(trainer.neural_resolution());
+        let raw_metric = self
+            .options
+            .metrics
+            .iter()
+            .any(|m| m.features().map(|f| f.1) == Some(crate::evaluation::metrics::Crop::Raw));
+        if raw_metric && self.options.raw_resolution != self.options.neural_resolution {
+            // The neural resolution grew: the reals of the raw-render metrics follow it.
+            self.options.raw_resolution = self.options.neural_resolution;
+            self.real = real_features(
+                dataset,
+                &trainer.context,
+                &self.networks,
+                &self.options,
+                trainer.config.generator.image_resolution as i64,
+                &mut EvaluationReport::default(),
+                &indicatif::ProgressBar::hidden(),
+            )?;
+        }
         let report = evaluate_generator_against(
             &trainer.ema,
             &trainer.context,
