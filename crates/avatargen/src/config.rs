@@ -151,6 +151,11 @@ pub struct GeneratorConfig {
     /// The two super-resolution blocks compute in bfloat16.
     #[serde(default)]
     pub bf16_superres: bool,
+    /// The super-resolution blocks add per-pixel noise (as the tri-plane's synthesis
+    /// does). EG3D's default (`--sr_noise_mode none`) is without; configs written before
+    /// this field had it, so it defaults to on.
+    #[serde(default = "default_true")]
+    pub superres_noise: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -294,6 +299,7 @@ impl Config {
                 background_rgb: None,
                 bf16_synthesis_blocks: 4,
                 bf16_superres: true,
+                superres_noise: true,
             },
             // λ_Reg 10, λ_Eik 1e-3, λ_Minsurf 0.05, λ_Deform 10, λ_Prior 1.
             loss: LossConfig {
@@ -376,6 +382,12 @@ impl Config {
         // (0.6%) and keeps more of the seeds' variety (issue 17; docs/evaluation.md, "The
         // holes").
         c.loss.prior = 10.0;
+        // With per-pixel noise in the super-resolution (which EG3D leaves out) the
+        // images' FD-VGG16 rises after 2 kimg at this size (6.7 → 10.8 at 4 kimg) while the
+        // raw render's hardly moves: the learnt noise strength of the last 64² layer grows
+        // tenfold and the fixed noise image of inference is printed on every sample (issue
+        // 17; docs/evaluation.md, "Why FD-VGG16 rose").
+        c.generator.superres_noise = false;
         c
     }
 
@@ -610,6 +622,7 @@ mod tests {
             ("train", "mbstd_channels"),
             ("loss", "appearance_diversity"),
             ("loss", "appearance_diversity_cap"),
+            ("generator", "superres_noise"),
         ] {
             value[section].as_object_mut().unwrap().remove(key).unwrap();
         }
@@ -617,6 +630,8 @@ mod tests {
         // A run from before the appearance-diversity term was trained without it.
         let mut expected = Config::tiny();
         expected.loss.appearance_diversity = 0.0;
+        // And with noise in the super-resolution.
+        expected.generator.superres_noise = true;
         assert_eq!(back, expected);
     }
 }

@@ -172,9 +172,14 @@ impl Generator {
         };
         let rendered = render(&batch, render_camera, &options.render)?;
         let raw_rgb = rendered.raw_rgb();
+        let sr_noise = if self.config.generator.superres_noise {
+            options.noise
+        } else {
+            NoiseMode::None
+        };
         let image = stage(Stage::SuperResolution, || {
             self.superres
-                .forward(&raw_rgb, &rendered.features, &ws, options.noise)
+                .forward(&raw_rgb, &rendered.features, &ws, sr_noise)
         });
         Ok(GeneratorOutput {
             image,
