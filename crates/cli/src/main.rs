@@ -1024,7 +1024,10 @@ fn bench(what: BenchWhat) -> Result<()> {
                 .into_iter()
                 .filter(|c| only.as_ref().is_none_or(|name| c.name == *name))
                 .collect();
-            anyhow::ensure!(!configs.is_empty(), "--only {only:?} names no benchmark config");
+            anyhow::ensure!(
+                !configs.is_empty(),
+                "--only {only:?} names no benchmark config"
+            );
             for config in configs {
                 for backend in bench_backends(geometry) {
                     eprintln!("timing {} with the {backend} geometry ...", config.name);
