@@ -170,6 +170,14 @@ fn every_parameter_receives_a_gradient() {
         if !t.requires_grad() {
             continue;
         }
+        // A preset without super-resolution noise keeps the layers' noise strengths (so
+        // configs that had it load alike) but never uses them.
+        if !config.generator.superres_noise
+            && name.starts_with("superres.")
+            && name.ends_with(".noise_strength")
+        {
+            continue;
+        }
         let g = t.grad();
         if !g.defined() || g.abs().sum(Kind::Float).double_value(&[]) == 0.0 {
             missing.push(name);
