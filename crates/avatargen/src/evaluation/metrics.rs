@@ -343,17 +343,28 @@ fn head_centres(bodies: &[PosedBody], labels: &[&Label], resolution: usize) -> T
     Tensor::from_slice(&centres).view([bodies.len() as i64, 2])
 }
 
-/// Features of `images` (B, 3, R, R) for every (network, crop) in `wanted`, appended.
+/// One batch as the crops read it: the images (B, 3, R, R), the raw renders (for
+/// `Crop::Raw`) and the face centres (for `Crop::Face`) where the crops need them.
+struct CropInputs<'a> {
+    images: &'a Tensor,
+    raw: Option<&'a Tensor>,
+    centres: Option<&'a Tensor>,
+}
+
+/// Features of the batch for every (network, crop) in `wanted`, appended.
 fn add_features(
     sets: &mut FeatureSets,
     wanted: &[(Network, Crop)],
     networks: &Networks,
-    images: &Tensor,
-    raw: Option<&Tensor>,
-    centres: Option<&Tensor>,
+    inputs: CropInputs,
     report: &mut EvaluationReport,
     side: &str,
 ) -> Result<()> {
+    let CropInputs {
+        images,
+        raw,
+        centres,
+    } = inputs;
     let r = images.size()[3];
     for &(network, crop) in wanted {
         let started = Instant::now();
@@ -485,9 +496,11 @@ pub fn real_features(
             &mut sets,
             &missing,
             networks,
-            &images,
-            raw.as_ref(),
-            centres.as_ref(),
+            CropInputs {
+                images: &images,
+                raw: raw.as_ref(),
+                centres: centres.as_ref(),
+            },
             report,
             "real",
         )?;
@@ -671,9 +684,11 @@ pub fn evaluate_generator_against(
             &mut sets,
             &wanted,
             networks,
-            &image,
-            Some(&raw),
-            centres.as_ref(),
+            CropInputs {
+                images: &image,
+                raw: Some(&raw),
+                centres: centres.as_ref(),
+            },
             &mut report,
             "generated",
         )?;
@@ -808,9 +823,11 @@ pub fn evaluate_folders(
                 &mut sets,
                 &wanted,
                 networks,
-                &batch,
-                None,
-                None,
+                CropInputs {
+                    images: &batch,
+                    raw: None,
+                    centres: None,
+                },
                 &mut report,
                 side,
             )?;
