@@ -17,6 +17,7 @@ use avatargen::evaluation::metrics::{
 use avatargen::io::images::{read_png, write_png, RgbImage};
 use avatargen::model::LoadedGenerator;
 use avatargen::perceptual::{default_vgg16_weights, Lpips, Vgg16};
+use avatargen::stylegan::NoiseMode;
 use avatargen_body::BodyModel;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -314,6 +315,57 @@ fn a_generator_evaluation_runs_every_offline_metric_and_caches_real_features() {
     .err()
     .unwrap();
     assert!(format!("{e}").contains("--inception"));
+}
+
+/// Fresh noise per image (the metrics' default, as StyleGAN2-ADA's and EG3D's draw it)
+/// is reproducible from the seed, and is another protocol than rendering every image
+/// with the same stored noise images.
+#[test]
+fn generated_images_draw_fresh_reproducible_noise_unless_told_otherwise() {
+    let dataset = Dataset::open(synthetic(), &OpenOptions::default()).unwrap();
+    let mut config = Config::tiny();
+    config.generator.superres_noise = true;
+    let loaded = LoadedGenerator::random_init(&config, 0, Device::Cpu).unwrap();
+    // Untrained strengths are zero, which would make every mode the same picture.
+    tch::no_grad(|| {
+        for (name, mut v) in loaded.vs.variables() {
+            if name.ends_with("noise_strength") {
+                let _ = v.fill_(0.5);
+            }
+        }
+    });
+    let networks = offline_networks();
+    let hidden = ProgressBar::hidden();
+    let cache_dir = tempfile::tempdir().unwrap();
+    let fd = |noise: NoiseMode| {
+        let mut options = EvaluationOptions::new(vec![Metric::FdVgg16], 4);
+        options.batch = 4;
+        options.noise = noise;
+        options.cache = Some(FeatureCache::new(cache_dir.path().to_path_buf()));
+        evaluate_generator(
+            &loaded.generator,
+            &loaded.context,
+            &dataset,
+            &networks,
+            &options,
+            &hidden,
+        )
+        .unwrap()
+        .value(Metric::FdVgg16)
+        .unwrap()
+    };
+    assert_eq!(EvaluationOptions::new(vec![], 1).noise, NoiseMode::Random);
+    // Something else drawing from torch's generator in between changes nothing.
+    let first = fd(NoiseMode::Random);
+    let _ = Tensor::randn([1000], (Kind::Float, Device::Cpu));
+    let again = fd(NoiseMode::Random);
+    assert!((first - again).abs() <= 1e-6 * first.abs(), "{first} {again}");
+    let constant = fd(NoiseMode::Const);
+    let without = fd(NoiseMode::None);
+    assert!((first - constant).abs() > 1e-3 * first.abs(), "{first} {constant}");
+    assert!((constant - without).abs() > 1e-3 * constant.abs(), "{constant} {without}");
+    assert!("random".parse::<NoiseMode>().unwrap() == NoiseMode::Random);
+    assert!("fresh".parse::<NoiseMode>().is_err());
 }
 
 #[test]

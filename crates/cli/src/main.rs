@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 use avatargen::apps;
 use avatargen::config::Config;
 use avatargen::model::{GeometryBackend, LoadedGenerator};
+use avatargen::stylegan::NoiseMode;
 use avatargen_body::BodyPose;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -245,6 +246,11 @@ struct EvalArgs {
     /// In a training checkpoint, the generator being trained instead of its average.
     #[arg(long, requires = "checkpoint")]
     training_weights: bool,
+    /// Synthesis noise of the generated images: `random` (fresh per image, as
+    /// StyleGAN2-ADA's and EG3D's metrics draw it), `const` (each layer's stored noise
+    /// image, the same on every image, as `generate` renders) or `none`.
+    #[arg(long, default_value = "random", value_parser = parse_noise)]
+    noise: NoiseMode,
 }
 
 #[derive(Subcommand)]
@@ -356,6 +362,10 @@ impl ModelSource {
         model.set_geometry_backend(self.geometry);
         Ok(model)
     }
+}
+
+fn parse_noise(text: &str) -> Result<NoiseMode, String> {
+    text.parse().map_err(|e: anyhow::Error| e.to_string())
 }
 
 fn parse_geometry(text: &str) -> Result<GeometryBackend, String> {
@@ -1001,6 +1011,7 @@ fn evaluate(args: Box<EvalArgs>) -> Result<()> {
         out: args.out.clone(),
         curve: args.curve.clone(),
         progress: true,
+        noise: args.noise,
     };
     let outcome = apps::evaluate::run(&request)?;
     print!("{}", outcome.table());

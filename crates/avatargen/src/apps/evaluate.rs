@@ -58,6 +58,8 @@ pub struct EvalRequest {
     /// With several checkpoints: an SVG of each metric against kimg.
     pub curve: Option<PathBuf>,
     pub progress: bool,
+    /// Synthesis noise of the generated images (fresh per image by default).
+    pub noise: crate::stylegan::NoiseMode,
 }
 
 /// One checkpoint's figures.
@@ -343,6 +345,7 @@ pub fn run(request: &EvalRequest) -> Result<EvalOutcome> {
     let mut options = EvaluationOptions::new(request.metrics.clone(), request.num);
     options.num_real = request.num_real;
     options.seed = request.seed;
+    options.noise = request.noise;
     options.batch = request.batch;
     options.kid = kid;
     options.cache = request.cache.clone().map(FeatureCache::new);

@@ -24,6 +24,7 @@ use crate::data::{Dataset, Label};
 use crate::discriminator::face::{crop_resize, face_crop_size};
 use crate::model::{BodyContext, CameraLabel, GenerateOptions, Generator, GeneratorInput};
 use crate::stylegan::upfirdn::resize_bilinear_aa;
+use crate::stylegan::NoiseMode;
 use anyhow::{bail, ensure, Result};
 use avatargen_body::skeleton::HEAD;
 use avatargen_body::tensors::tensor_to_vec_f32;
@@ -281,6 +282,11 @@ pub struct EvaluationOptions {
     /// The resolution the real images are resized to for the raw-render metrics
     /// (`fd_vgg16_raw`): the neural rendering resolution the generated raw images have.
     pub raw_resolution: Option<i64>,
+    /// The synthesis noise of generated images. `Random` (the default) draws fresh noise
+    /// per image, as StyleGAN2-ADA's and EG3D's metrics do: with `Const` every image
+    /// carries the same stored noise images, a pattern shared by all samples that the
+    /// feature statistics count against the generator.
+    pub noise: NoiseMode,
 }
 
 impl EvaluationOptions {
@@ -295,6 +301,7 @@ impl EvaluationOptions {
             kid: KidOptions::default(),
             neural_resolution: None,
             raw_resolution: None,
+            noise: NoiseMode::Random,
         }
     }
 }
@@ -627,6 +634,7 @@ pub fn evaluate_generator_against(
     });
     let mut pck_counts = crate::keypoints::PckCounts::default();
     let mut gen_options = GenerateOptions::inference(&generator.config, 1.0);
+    gen_options.noise = options.noise;
     if let Some(r) = options.neural_resolution {
         gen_options.render.resolution = r;
     }
@@ -655,6 +663,9 @@ pub fn evaluate_generator_against(
             &bodies,
             device,
         )?;
+        // The noise of each batch follows from the seeds alone, so a report is
+        // reproducible whatever ran before it (training reseeds every step itself).
+        tch::manual_seed((options.seed.wrapping_mul(1_000_003) ^ done as u64) as i64);
         let out = tch::no_grad(|| generator.forward(context, &input, &gen_options))?;
         let image = out.image.to_device(Device::Cpu);
         let raw = out.raw_rgb.to_device(Device::Cpu);

@@ -18,6 +18,19 @@ pub enum NoiseMode {
     None,
 }
 
+impl std::str::FromStr for NoiseMode {
+    type Err = anyhow::Error;
+
+    fn from_str(text: &str) -> anyhow::Result<Self> {
+        match text {
+            "random" => Ok(NoiseMode::Random),
+            "const" => Ok(NoiseMode::Const),
+            "none" => Ok(NoiseMode::None),
+            other => anyhow::bail!("noise {other:?}: expected random, const or none"),
+        }
+    }
+}
+
 fn check_shapes(x: &Tensor, weight: &Tensor, styles: &Tensor) -> (i64, i64, i64, i64, i64, i64) {
     let (b, i, h, w) = x.size4().expect("modulated_conv2d: x must be NCHW");
     let (o, wi, k, _) = weight
