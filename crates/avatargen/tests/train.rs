@@ -413,3 +413,39 @@ fn every_ablation_variant_trains_and_the_sweep_resumes() {
     };
     assert!(format!("{}", ablate(&bad).err().unwrap()).contains("nope"));
 }
+
+/// ADA's overfitting check sees each set through the discriminator exactly as a
+/// training step does: the run's data given as its own held-out set is judged the same
+/// to the last digit, and other images of the same kind are judged differently.
+#[test]
+fn the_discriminator_check_compares_training_held_out_and_generated_images() {
+    use avatargen::data::{Dataset, OpenOptions};
+    use avatargen::evaluation::overfitting::discriminator_logits;
+    use std::sync::Arc;
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let other = dir.path().join("other");
+    synthesize(&SynthOptions {
+        out: other.clone(),
+        count: 8,
+        resolution: 32,
+        seed: 2,
+        ..SynthOptions::default()
+    })
+    .unwrap();
+    let open = |p: &Path| Arc::new(Dataset::open(p, &OpenOptions::default()).unwrap());
+    let trainer = Trainer::new(&micro_config(), 0, Device::Cpu).unwrap();
+    let same = discriminator_logits(&trainer, open(&data), open(&data), 6, 1).unwrap();
+    assert_eq!(same.training.count, 6);
+    assert_eq!(same.generated.count, 6);
+    assert_eq!(same.training.mean, same.held_out.mean);
+    assert_eq!(same.training.std, same.held_out.std);
+    assert_eq!(same.held_out_towards_generated, 0.0);
+    assert_eq!(same.r_t, same.training.mean_sign);
+    assert!(same.generated.mean.is_finite() && same.generated.std > 0.0);
+    let held = discriminator_logits(&trainer, open(&data), open(&other), 6, 1).unwrap();
+    assert_eq!(held.training.mean, same.training.mean);
+    assert_ne!(held.held_out.mean, same.held_out.mean);
+    assert!(discriminator_logits(&trainer, open(&data), open(&other), 0, 1).is_err());
+}

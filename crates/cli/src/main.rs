@@ -291,6 +291,25 @@ enum EvalWhat {
         #[arg(long, requires = "checkpoint")]
         training_weights: bool,
     },
+    /// Is the discriminator memorising its training images (ADA's check)? Its logits on
+    /// images of the run's data, on held-out images of the same distribution (make them
+    /// with `data synth --seed OTHER`) and on generated ones (JSON).
+    Discriminator {
+        /// A training checkpoint (it holds the discriminator).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The data the run trained on.
+        #[arg(long)]
+        data: PathBuf,
+        /// Images of the same kind that the run never saw.
+        #[arg(long)]
+        held_out: PathBuf,
+        /// Images per set.
+        #[arg(long, default_value_t = 128)]
+        num: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 #[derive(Subcommand)]
@@ -870,6 +889,33 @@ fn main() -> Result<()> {
                     &dataset,
                     seeds,
                     model.device(),
+                )?;
+                println!("{}", serde_json::to_string(&report)?);
+                Ok(())
+            }
+            Some(EvalWhat::Discriminator {
+                checkpoint,
+                data,
+                held_out,
+                num,
+                seed,
+            }) => {
+                let trainer = avatargen::training::Trainer::resume(
+                    &checkpoint,
+                    tch::Device::cuda_if_available(),
+                )?;
+                let open = |path: &PathBuf| -> anyhow::Result<_> {
+                    Ok(std::sync::Arc::new(avatargen::data::Dataset::open(
+                        path,
+                        &Default::default(),
+                    )?))
+                };
+                let report = avatargen::evaluation::overfitting::discriminator_logits(
+                    &trainer,
+                    open(&data)?,
+                    open(&held_out)?,
+                    num,
+                    seed,
                 )?;
                 println!("{}", serde_json::to_string(&report)?);
                 Ok(())

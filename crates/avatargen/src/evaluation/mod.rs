@@ -8,6 +8,8 @@
 //!   per dataset content; [`depth`]: the normalised depth error; [`images`]: image files.
 //! - [`measures`]: quick measures the demo reports after minutes of training (mask IoU,
 //!   holes, colour distance, pixel diversity across seeds).
+//! - [`overfitting`]: ADA's check of a training checkpoint's discriminator (its logits on
+//!   training, held-out and generated images).
 
 pub mod cache;
 pub mod depth;
@@ -17,6 +19,7 @@ pub mod images;
 pub mod kid;
 pub mod measures;
 pub mod metrics;
+pub mod overfitting;
 
 pub use measures::*;
 pub use metrics::{
