@@ -350,7 +350,13 @@ impl Config {
                 background_rgb: None,
                 bf16_synthesis_blocks: 4,
                 bf16_superres: true,
-                superres_noise: true,
+                // EG3D's choice (`--sr_noise_mode none`). With the noise, `tiny`'s images'
+                // FD-VGG16 rose after 2 kimg (6.7 → 10.8 at 4 kimg) while the raw render's
+                // hardly moved: the learnt noise strengths of the 64² layers grew tenfold,
+                // and a per-pixel pattern the renderer cannot make consistent across views
+                // is what the super-resolution then adds (issue 17; docs/evaluation.md,
+                // "Why FD-VGG16 rose").
+                superres_noise: false,
             },
             // λ_Reg 10, λ_Eik 1e-3, λ_Minsurf 0.05, λ_Deform 10, λ_Prior 1.
             loss: LossConfig {
@@ -433,12 +439,6 @@ impl Config {
         // (0.6%) and keeps more of the seeds' variety (issue 17; docs/evaluation.md, "The
         // holes").
         c.loss.prior = 10.0;
-        // With per-pixel noise in the super-resolution (which EG3D leaves out) the
-        // images' FD-VGG16 rises after 2 kimg at this size (6.7 → 10.8 at 4 kimg) while the
-        // raw render's hardly moves: the learnt noise strength of the last 64² layer grows
-        // tenfold and the fixed noise image of inference is printed on every sample (issue
-        // 17; docs/evaluation.md, "Why FD-VGG16 rose").
-        c.generator.superres_noise = false;
         c
     }
 

@@ -48,6 +48,26 @@ pub struct PixelCamera {
 }
 
 impl PixelCamera {
+    /// The camera of a `width` × `height` photo that a regressor saw padded to a centred
+    /// square of side P = max(W, H) (the image at ((P − W) div 2, (P − H) div 2)) and
+    /// resized to `input` pixels, with focal length `focal` in those pixels: ROMP's and
+    /// PHALP's convention.
+    pub fn of_padded_square(focal: f64, input: f64, width: usize, height: usize) -> Self {
+        let side = width.max(height);
+        let left = ((side - width) / 2) as f64;
+        let top = ((side - height) / 2) as f64;
+        let p = side as f64;
+        let f = focal * p / input;
+        PixelCamera {
+            fx: f,
+            fy: f,
+            cx: p / 2.0 - left,
+            cy: p / 2.0 - top,
+            width,
+            height,
+        }
+    }
+
     /// Pixel position of a camera-space point (pixel i spans [i, i + 1)).
     pub fn project(&self, p: [f64; 3]) -> [f64; 2] {
         [

@@ -51,6 +51,14 @@ pub struct RaySpans {
     pub hit: Tensor,
 }
 
+/// The probe pass of both band searches: `samples` midpoints per ray between the span's
+/// bounds, as depths (R, S) and points (R·S, 3).
+fn band_probe(origins: &Tensor, dirs: &Tensor, spans: &RaySpans, samples: i64) -> (Tensor, Tensor) {
+    let (t, _) = stratified_depths(&spans.near, &spans.far, samples, false);
+    let points = (origins.unsqueeze(1) + dirs.unsqueeze(1) * t.unsqueeze(-1)).view([-1, 3]);
+    (t, points)
+}
+
 /// `spans` narrowed to where each ray passes within `radius` of a vertex of `tree`: a
 /// pass of `samples` midpoints between the given bounds finds the first and last such
 /// sample, and the bounds become one step beyond them. Rays with none are empty.
@@ -62,8 +70,7 @@ pub fn body_band_bounds(
     samples: i64,
     radius: f32,
 ) -> Result<RaySpans> {
-    let (t, _) = stratified_depths(&spans.near, &spans.far, samples, false);
-    let points = (origins.unsqueeze(1) + dirs.unsqueeze(1) * t.unsqueeze(-1)).view([-1, 3]);
+    let (t, points) = band_probe(origins, dirs, spans, samples);
     let (index, _) = tree.knn_batch(&tensor_to_points(&points), 1, Some(radius))?;
     let t_values = tensor_to_vec_f32(&t);
     let near_values = tensor_to_vec_f32(&spans.near);
@@ -108,9 +115,8 @@ pub fn body_band_bounds_on_device(
     samples: i64,
     radius: f32,
 ) -> Result<RaySpans> {
-    let (t, _) = stratified_depths(&spans.near, &spans.far, samples, false);
+    let (t, points) = band_probe(origins, dirs, spans, samples);
     let rays = t.size()[0];
-    let points = (origins.unsqueeze(1) + dirs.unsqueeze(1) * t.unsqueeze(-1)).view([-1, 3]);
     let lookup = nearest_vertices(vertices, &points, 1, Some(radius))?;
     let near_body = lookup
         .is_near()

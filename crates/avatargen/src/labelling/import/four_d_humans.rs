@@ -164,24 +164,12 @@ fn people(
         };
         let b = bbox[i].numbers().map(|(_, d)| d).unwrap_or_default();
         let extent = if b.len() == 4 { b[2].max(b[3]) } else { 0.0 };
-        let side = width.max(height);
-        let left = ((side - width) / 2) as f64;
-        let top = ((side - height) / 2) as f64;
-        let p = side as f64;
-        let f = FOCAL * p / RENDER;
         out.push(Person {
             global_orient: orient[0],
             body_pose: pose.iter().flat_map(|a| a.map(|v| v as f32)).collect(),
             betas,
             transl,
-            camera: PixelCamera {
-                fx: f,
-                fy: f,
-                cx: p / 2.0 - left,
-                cy: p / 2.0 - top,
-                width,
-                height,
-            },
+            camera: PixelCamera::of_padded_square(FOCAL, RENDER, width, height),
             extent,
         });
     }

@@ -145,27 +145,17 @@ fn person(fields: &Fields, i: usize, (width, height): (usize, usize)) -> Result<
         .map(|&b| b as f32)
         .collect();
     let side = width.max(height) as f64;
-    let left = ((width.max(height) - width) / 2) as f64;
-    let top = ((width.max(height) - height) / 2) as f64;
     let transl = match fields.value.get("cam_trans") {
         Some(_) => finite::<3>(&fields.row("cam_trans", i)?, file, "cam_trans")?,
         None => [tx / s, ty / s, FOCAL / (INPUT / 2.0) / s],
     };
-    let f = FOCAL * side / INPUT;
     let (global_orient, body_pose) = split_pose(&pose);
     Ok(Person {
         global_orient,
         body_pose,
         betas,
         transl,
-        camera: PixelCamera {
-            fx: f,
-            fy: f,
-            cx: side / 2.0 - left,
-            cy: side / 2.0 - top,
-            width,
-            height,
-        },
+        camera: PixelCamera::of_padded_square(FOCAL, INPUT, width, height),
         extent: s * side,
     })
 }
