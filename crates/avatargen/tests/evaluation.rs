@@ -359,11 +359,20 @@ fn generated_images_draw_fresh_reproducible_noise_unless_told_otherwise() {
     let first = fd(NoiseMode::Random);
     let _ = Tensor::randn([1000], (Kind::Float, Device::Cpu));
     let again = fd(NoiseMode::Random);
-    assert!((first - again).abs() <= 1e-6 * first.abs(), "{first} {again}");
+    assert!(
+        (first - again).abs() <= 1e-6 * first.abs(),
+        "{first} {again}"
+    );
     let constant = fd(NoiseMode::Const);
     let without = fd(NoiseMode::None);
-    assert!((first - constant).abs() > 1e-3 * first.abs(), "{first} {constant}");
-    assert!((constant - without).abs() > 1e-3 * constant.abs(), "{constant} {without}");
+    assert!(
+        (first - constant).abs() > 1e-3 * first.abs(),
+        "{first} {constant}"
+    );
+    assert!(
+        (constant - without).abs() > 1e-3 * constant.abs(),
+        "{constant} {without}"
+    );
     assert!("random".parse::<NoiseMode>().unwrap() == NoiseMode::Random);
     assert!("fresh".parse::<NoiseMode>().is_err());
 }
