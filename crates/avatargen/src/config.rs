@@ -10,6 +10,7 @@ use crate::model::superres::SuperResolutionConfig;
 use crate::stylegan::{MappingConfig, SynthesisConfig};
 use avatargen_body::pose::BODY_VECTOR_LEN;
 use avatargen_geometry::camera::LABEL_LEN as CAMERA_LABEL_LEN;
+use avatargen_geometry::number::compact;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -622,7 +623,9 @@ impl Config {
             if !(value.is_finite() && above_low && value <= high) {
                 let open = if low_allowed { "[" } else { "(" };
                 return Err(format!(
-                    "{name} = {value} is outside the allowed {open}{low}, {high}]"
+                    "{name} = {} is outside the allowed {open}{low}, {}]",
+                    compact(value),
+                    compact(high)
                 ));
             }
         }

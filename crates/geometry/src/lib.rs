@@ -13,6 +13,7 @@ pub mod io;
 pub mod kdtree;
 pub mod marching_cubes;
 pub mod mesh;
+pub mod number;
 pub mod raster;
 pub mod vec3;
 

@@ -19,6 +19,7 @@ use avatargen_body::pose::{BODY_POSE_LEN, BODY_VECTOR_LEN, LABEL_BETAS};
 use avatargen_body::skeleton::JOINT_NAMES;
 use avatargen_body::BodyPose;
 use avatargen_geometry::camera::{Camera, LABEL_LEN as CAMERA_LEN};
+use avatargen_geometry::number::compact;
 use serde_json::Value;
 use std::borrow::Cow;
 use std::path::Path;
@@ -130,12 +131,12 @@ fn check_camera_ranges(camera: &[f32; CAMERA_LEN]) -> Result<(), (&'static str, 
         (11, "camera position z"),
     ] {
         if camera[i].abs() > 1000.0 {
-            return Err((name, format!("{} m is outside ±1000 m", camera[i])));
+            return Err((name, format!("{} m is outside ±1000 m", compact(camera[i]))));
         }
     }
     for (i, name) in [(16, "camera fx/W"), (20, "camera fy/H")] {
         if camera[i] > 1000.0 {
-            return Err((name, format!("{} is above 1000", camera[i])));
+            return Err((name, format!("{} is above 1000", compact(camera[i]))));
         }
     }
     for (i, name) in [
@@ -144,7 +145,7 @@ fn check_camera_ranges(camera: &[f32; CAMERA_LEN]) -> Result<(), (&'static str, 
         (21, "camera cy/H"),
     ] {
         if camera[i].abs() > 100.0 {
-            return Err((name, format!("{} is outside ±100", camera[i])));
+            return Err((name, format!("{} is outside ±100", compact(camera[i]))));
         }
     }
     Ok(())

@@ -13,6 +13,7 @@ use crate::evaluation::metrics::{evaluate_generator_against, real_features, Real
 use crate::evaluation::{EvaluationOptions, EvaluationReport, Metric, Networks};
 use crate::io::atomic::append_json_line;
 use anyhow::{Context, Result};
+use avatargen_geometry::number::compact;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -239,12 +240,13 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
     anyhow::ensure!(
         options.kimg.is_finite() && options.kimg > 0.0,
         "--kimg {} must be a positive number of thousands of images",
-        options.kimg
+        compact(options.kimg)
     );
     if let Some(m) = options.minutes {
         anyhow::ensure!(
             m.is_finite() && m > 0.0,
-            "--minutes {m} must be a positive number"
+            "--minutes {} must be a positive number",
+            compact(m)
         );
     }
     let checkpoint_path = options.out.join(CHECKPOINT_FILE);
