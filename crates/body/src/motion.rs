@@ -6,8 +6,9 @@
 //!
 //! Invariants: every frame's rotations and translations are finite and of sane size
 //! ([`BodyPose::check_ranges`], at load, naming the file, field and frame), a motion has
-//! at least one frame and a positive frame rate, and resampling never asks for more than
-//! [`MAX_FRAMES`].
+//! at least one frame and a positive frame rate, an AMASS file holds at most
+//! [`MAX_SOURCE_FRAMES`] (refused from its declared shape, before reading them), a JSON
+//! sequence and any resampled motion at most [`MAX_FRAMES`].
 
 use crate::error::{BodyError, Result};
 use crate::npz::{Array, NpzFile};
@@ -15,12 +16,16 @@ use crate::pose::{read_json_file, BodyPose, BODY_POSE_LEN};
 use crate::rotation::{axis_angle_to_matrix_f64, slerp};
 use crate::rotation::{axis_angle_to_quaternion, compose_axis_angles, quaternion_to_axis_angle};
 use crate::skeleton::NUM_JOINTS;
+use avatargen_geometry::number::compact;
 use serde_json::Value;
 use std::f64::consts::{PI, TAU};
 use std::path::Path;
 
 /// The most frames a motion may have after resampling: ten minutes at 30 fps.
 pub const MAX_FRAMES: usize = 18_000;
+/// The most frames an AMASS file may hold before resampling: twenty minutes of 120 fps
+/// motion capture. Checked from the file's declared shape, before its data is read.
+pub const MAX_SOURCE_FRAMES: usize = 144_000;
 /// Frame rates a motion may have.
 pub const FPS_RANGE: (f64, f64) = (0.1, 1000.0);
 
@@ -149,8 +154,10 @@ fn lower_arms(pose: &mut BodyPose) {
 fn check_fps(fps: f64, what: &str) -> Result<()> {
     if !(fps.is_finite() && fps >= FPS_RANGE.0 && fps <= FPS_RANGE.1) {
         return Err(BodyError::Invalid(format!(
-            "{what} {fps} is outside {}..={} frames a second",
-            FPS_RANGE.0, FPS_RANGE.1
+            "{what} {} is outside {}..={} frames a second",
+            compact(fps),
+            FPS_RANGE.0,
+            FPS_RANGE.1
         )));
     }
     Ok(())
@@ -161,7 +168,9 @@ fn frame_count(duration: f64, fps: f64) -> Result<usize> {
     let count = (duration * fps + 1e-6).floor() + 1.0;
     if !(count.is_finite() && count <= MAX_FRAMES as f64) {
         return Err(BodyError::Invalid(format!(
-            "{duration:.1} s at {fps} fps is {count} frames, more than the {MAX_FRAMES} a motion may have"
+            "{duration:.1} s at {} fps is {} frames, more than the {MAX_FRAMES} a motion may have",
+            compact(fps),
+            compact(count)
         )));
     }
     Ok(count as usize)
@@ -240,6 +249,18 @@ impl Motion {
             .map_err(|e| BodyError::field(path, fps_key, e.to_string()))?;
 
         let has_poses = npz.has("poses");
+        let frames_key = if has_poses { "poses" } else { "root_orient" };
+        if let Some(&frames) = npz.shape(frames_key)?.as_deref().and_then(<[usize]>::first) {
+            if frames > MAX_SOURCE_FRAMES {
+                return Err(BodyError::field(
+                    path,
+                    frames_key,
+                    format!(
+                        "{frames} frames, more than the {MAX_SOURCE_FRAMES} a motion file may hold"
+                    ),
+                ));
+            }
+        }
         let (rotations, per_frame) = if has_poses {
             let poses = npz.read("poses")?;
             let width = matrix_width(&poses, path, "poses")?;

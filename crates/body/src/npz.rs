@@ -44,8 +44,40 @@ impl<R: Read + Seek> NpzFile<R> {
         self.archive.array_names().any(|n| n == name)
     }
 
+    /// The shape `name`'s header declares, from the header alone (no data is read), or
+    /// `None` when the file has no such key. A shape whose size overflows, or that holds
+    /// more than [`MAX_ARRAY_VALUES`] values, is refused here: its header is a claim that
+    /// costs a few bytes to make and would otherwise be allocated for.
+    pub fn shape(&mut self, name: &str) -> Result<Option<Vec<usize>>> {
+        let path = self.path.clone();
+        let entry = npyz::npz::file_name_from_array_name(name);
+        let mut file = match self.archive.zip_archive().by_name(&entry) {
+            Ok(f) => f,
+            Err(zip::result::ZipError::FileNotFound) => return Ok(None),
+            Err(e) => return Err(BodyError::field(&path, name, format!("unreadable: {e}"))),
+        };
+        let shape = declared_shape(&mut file).map_err(|m| BodyError::field(&path, name, m))?;
+        let values = shape
+            .iter()
+            .try_fold(1usize, |n, &d| n.checked_mul(d))
+            .filter(|&n| n <= MAX_ARRAY_VALUES);
+        if values.is_none() {
+            return Err(BodyError::field(
+                &path,
+                name,
+                format!(
+                    "declares shape {shape:?}, more than the {MAX_ARRAY_VALUES} values an array may hold"
+                ),
+            ));
+        }
+        Ok(Some(shape))
+    }
+
     /// Reads `name`, or `None` when the file has no such key.
     pub fn read_optional(&mut self, name: &str) -> Result<Option<Array>> {
+        if self.shape(name)?.is_none() {
+            return Ok(None);
+        }
         let path = self.path.clone();
         let file = self
             .archive
@@ -64,6 +96,74 @@ impl<R: Read + Seek> NpzFile<R> {
         self.read_optional(name)?
             .ok_or_else(|| BodyError::field(&self.path, name, "missing key"))
     }
+}
+
+/// The most values one array may hold: four times SMPL-X's largest (its pose
+/// blend shapes), 1 GiB as f64.
+pub const MAX_ARRAY_VALUES: usize = 1 << 27;
+
+/// The longest `.npy` header read; numpy writes a few hundred bytes.
+const MAX_HEADER_BYTES: usize = 1 << 16;
+
+/// The shape in the `.npy` header at the start of `reader`: the magic, version and
+/// header length, then the dictionary's `'shape': (…)` tuple. Read here rather than by
+/// the `.npy` reader because that one multiplies the shape out unchecked.
+fn declared_shape(reader: &mut impl Read) -> std::result::Result<Vec<usize>, String> {
+    let bad = |what: &str| format!("not a .npy array ({what})");
+    let mut start = [0u8; 8];
+    reader
+        .read_exact(&mut start)
+        .map_err(|_| bad("shorter than its header"))?;
+    if &start[..6] != b"\x93NUMPY" {
+        return Err(bad("no .npy magic"));
+    }
+    let length = match start[6] {
+        1 => {
+            let mut b = [0u8; 2];
+            reader
+                .read_exact(&mut b)
+                .map_err(|_| bad("truncated header"))?;
+            u16::from_le_bytes(b) as usize
+        }
+        2 | 3 => {
+            let mut b = [0u8; 4];
+            reader
+                .read_exact(&mut b)
+                .map_err(|_| bad("truncated header"))?;
+            u32::from_le_bytes(b) as usize
+        }
+        v => return Err(format!("unsupported .npy version {v}")),
+    };
+    if length > MAX_HEADER_BYTES {
+        return Err(format!(
+            "a .npy header of {length} bytes, more than the {MAX_HEADER_BYTES} read"
+        ));
+    }
+    let mut text = vec![0u8; length];
+    reader
+        .read_exact(&mut text)
+        .map_err(|_| bad("truncated header"))?;
+    let text = String::from_utf8_lossy(&text);
+    let tuple = ["'shape'", "\"shape\""]
+        .iter()
+        .find_map(|key| text.split_once(key))
+        .and_then(|(_, rest)| rest.trim_start().strip_prefix(':'))
+        .and_then(|rest| rest.trim_start().strip_prefix('('))
+        .and_then(|rest| rest.split_once(')'))
+        .map(|(inside, _)| inside)
+        .ok_or_else(|| bad("its header has no shape"))?;
+    tuple
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+        .map(|d| {
+            d.trim_end_matches('L').parse::<usize>().map_err(|_| {
+                let shown: String = d.chars().take(24).collect();
+                let more = if shown.len() < d.len() { "…" } else { "" };
+                format!("its shape holds `{shown}{more}`, not a size")
+            })
+        })
+        .collect()
 }
 
 fn read_array<R: Read>(npy: NpyFile<R>) -> std::result::Result<Array, String> {

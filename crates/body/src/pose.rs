@@ -3,6 +3,7 @@
 
 use crate::error::{BodyError, Result};
 use crate::skeleton::{MIRROR_JOINT, NUM_BODY_JOINTS};
+use avatargen_geometry::number::compact;
 use serde_json::Value;
 use std::path::Path;
 use tch::{Device, Kind, Tensor};
@@ -111,7 +112,7 @@ impl BodyPose {
         if !(self.scale > 0.0 && self.scale <= 100.0) {
             return Err((
                 "scale".into(),
-                format!("{} is outside (0, 100]", self.scale),
+                format!("{} is outside (0, 100]", compact(self.scale)),
             ));
         }
         if let Some(t) = self
@@ -119,12 +120,17 @@ impl BodyPose {
             .iter()
             .find(|t| !t.is_finite() || t.abs() > 1000.0)
         {
-            return Err(("transl".into(), format!("{t} m is outside ±1000 m")));
+            return Err((
+                "transl".into(),
+                format!("{} m is outside ±1000 m", compact(*t)),
+            ));
         }
         for joint in 0..crate::skeleton::NUM_JOINTS {
-            let a = self.joint(joint);
+            // In f64: the squares of a huge f32 rotation overflow f32 and would print
+            // as an infinite angle.
+            let a = self.joint(joint).map(f64::from);
             let angle = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-            if !angle.is_finite() || angle > 8.0 * std::f32::consts::PI {
+            if !angle.is_finite() || angle > 8.0 * std::f64::consts::PI {
                 let name = if joint == 0 {
                     "global_orient"
                 } else {
@@ -133,8 +139,9 @@ impl BodyPose {
                 return Err((
                     name.into(),
                     format!(
-                        "joint {joint} ({}) turns {angle} rad, more than 8π",
-                        crate::skeleton::JOINT_NAMES[joint]
+                        "joint {joint} ({}) turns {} rad, more than 8π",
+                        crate::skeleton::JOINT_NAMES[joint],
+                        compact(angle)
                     ),
                 ));
             }
@@ -144,7 +151,7 @@ impl BodyPose {
             .iter()
             .find(|b| !b.is_finite() || b.abs() > 100.0)
         {
-            return Err(("betas".into(), format!("{b} is outside ±100")));
+            return Err(("betas".into(), format!("{} is outside ±100", compact(*b))));
         }
         Ok(())
     }
@@ -232,8 +239,26 @@ impl BodyPose {
     }
 }
 
+/// The largest pose or motion JSON file read: a motion of [`crate::motion::MAX_FRAMES`]
+/// frames written with every digit is about 30 MB.
+pub const MAX_JSON_BYTES: u64 = 128 << 20;
+
 /// A JSON file parsed, or an error naming the file.
 pub fn read_json_file(path: &Path) -> Result<Value> {
+    let size = std::fs::metadata(path)
+        .map_err(|e| BodyError::File {
+            path: path.to_path_buf(),
+            message: format!("cannot read: {e}"),
+        })?
+        .len();
+    if size > MAX_JSON_BYTES {
+        return Err(BodyError::File {
+            path: path.to_path_buf(),
+            message: format!(
+                "is {size} bytes, more than the {MAX_JSON_BYTES} a pose or motion file may have"
+            ),
+        });
+    }
     let text = std::fs::read_to_string(path).map_err(|e| BodyError::File {
         path: path.to_path_buf(),
         message: format!("cannot read: {e}"),

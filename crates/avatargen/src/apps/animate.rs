@@ -83,7 +83,9 @@ pub fn resolve_motion(spec: &str, body_model: &BodyModel, fps: f64) -> Result<Mo
     );
     // AMASS turns its frames about the pelvis of the body they will drive.
     let motion = Motion::load(path, super::rig::rest_joints(body_model)[0])?;
-    Ok(motion.resampled(fps)?)
+    motion
+        .resampled(fps)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
 /// A camera per frame that keeps the body of every frame in view.

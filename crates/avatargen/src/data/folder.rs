@@ -104,7 +104,8 @@ fn open_zip(path: &Path) -> Result<zip::ZipArchive<BufReader<File>>, DataError> 
     })
 }
 
-/// The largest image file a dataset may hold (a 4096² 16-bit PNG fits well within it).
+/// The largest file (image or `dataset.json`) a dataset may hold (a 4096² 16-bit PNG
+/// fits well within it).
 pub const MAX_IMAGE_BYTES: u64 = 256 << 20;
 
 /// Reads files of a [`Source`] by their relative name.
@@ -144,7 +145,7 @@ impl SourceReader {
                 }
                 if meta.len() > MAX_IMAGE_BYTES {
                     return Err(format!(
-                        "{name} is {} bytes, more than the {MAX_IMAGE_BYTES} an image may have",
+                        "{name} is {} bytes, more than the {MAX_IMAGE_BYTES} a dataset file may have",
                         meta.len()
                     ));
                 }
@@ -163,7 +164,7 @@ impl SourceReader {
                 // reserving, and the read itself is bounded.
                 if file.size() > MAX_IMAGE_BYTES {
                     return Err(format!(
-                        "{full} in the zip claims {} bytes, more than the {MAX_IMAGE_BYTES} an image may have",
+                        "{full} in the zip claims {} bytes, more than the {MAX_IMAGE_BYTES} a dataset file may have",
                         file.size()
                     ));
                 }
