@@ -35,6 +35,7 @@ pub fn write_atomic_with(
         fill(&mut writer)?;
         let file = writer.into_inner().map_err(|e| e.into_error())?;
         file.sync_all()?;
+        hold_for_tests(path, &temporary);
         std::fs::rename(&temporary, path)
             .with_context(|| format!("cannot move the new file into {}", path.display()))
     })();
@@ -43,6 +44,38 @@ pub fn write_atomic_with(
     }
     // Whatever failed (a full disk most often), the error names the file.
     result.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// A test hook, not a setting: with `AVATARGEN_TEST_HOLD_WRITE=NAME:N` in the
+/// environment, the Nth atomic write of a file named NAME in this process stops with its
+/// temporary complete and not yet renamed, says so on stderr (a line starting with the
+/// variable's name) and waits to be killed. A test kills the writer there, at the one
+/// moment a crash could tear a checkpoint, instead of guessing the moment by timing.
+pub const TEST_HOLD_WRITE_VAR: &str = "AVATARGEN_TEST_HOLD_WRITE";
+
+fn hold_for_tests(path: &Path, temporary: &Path) {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static WRITES: AtomicUsize = AtomicUsize::new(0);
+    let Ok(spec) = std::env::var(TEST_HOLD_WRITE_VAR) else {
+        return;
+    };
+    let Some((name, nth)) = spec.rsplit_once(':') else {
+        return;
+    };
+    if path.file_name() != Some(std::ffi::OsStr::new(name)) {
+        return;
+    }
+    let count = WRITES.fetch_add(1, Ordering::SeqCst) + 1;
+    if nth.parse() != Ok(count) {
+        return;
+    }
+    eprintln!(
+        "{TEST_HOLD_WRITE_VAR}: holding {} before its rename",
+        temporary.display()
+    );
+    loop {
+        std::thread::park();
+    }
 }
 
 /// Appends `value` as one JSON line to `file` (open for appending at `path`) in a single
