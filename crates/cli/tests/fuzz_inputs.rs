@@ -451,6 +451,11 @@ fn malformed_datasets_and_images_fail_cleanly_naming_the_entry() {
             vec![ENTRY, "transl"],
         ),
         (
+            "label scale -1e30",
+            Box::new(|d| edit_labels(d, |l| l[1][1][25] = json!(-1e30))),
+            vec![ENTRY, "scale is -1e30"],
+        ),
+        (
             "label huge rotation",
             Box::new(|d| edit_labels(d, |l| l[1][1][40] = json!(1e6))),
             vec![ENTRY, "body_pose"],
@@ -909,7 +914,7 @@ fn set_array(arrays: &mut Vec<(String, Vec<u8>)>, name: &str, bytes: Vec<u8>) {
 fn malformed_motion_files_fail_cleanly_naming_the_file_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("animation");
-    let mut poses = vec![0.05; 72];
+    let mut poses = [0.05; 72];
     poses[10] = 1e30;
     let npz_cases: Vec<(&str, Vec<u8>, Vec<&str>)> = vec![
         ("empty", Vec::new(), vec![]),
@@ -1117,6 +1122,11 @@ fn malformed_motion_files_fail_cleanly_naming_the_file_and_field() {
             "a frame with a null rotation",
             with_frame("global_orient", json!([null, 0.0, 0.0])),
             vec!["frames[1].global_orient"],
+        ),
+        (
+            "a frame with a bare NaN (as Python writes it)",
+            r#"{"fps": 30, "frames": [{"transl": [NaN, 0, 0]}]}"#.into(),
+            vec!["not valid JSON"],
         ),
         (
             "a frame with ragged rows",

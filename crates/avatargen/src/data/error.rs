@@ -2,6 +2,7 @@
 //! (the image's relative path in `dataset.json`) or the field, so a user can fix the
 //! file without a debugger.
 
+use avatargen_geometry::number::compact;
 use std::fmt;
 use std::path::PathBuf;
 
@@ -28,7 +29,7 @@ pub enum Problem {
     NonFinite { field: String, value: f32 },
     #[error("camera is not a rigid cam-to-world transform with valid intrinsics: {0}")]
     Camera(String),
-    #[error("scale is {0}; it must be positive")]
+    #[error("scale is {}; it must be positive", compact(*.0))]
     Scale(f32),
     #[error("label field {field}: {message}")]
     OutOfRange { field: String, message: String },
