@@ -8,8 +8,11 @@
 //! - `libtorch_cuda` kept as a needed library: nothing references its symbols directly
 //!   (its CUDA hooks register themselves when it is loaded), so `--as-needed` would drop
 //!   it and the binary would never see the GPU.
+//!
+//! `main` is public so that a crate with more to build (avatargen's c10d shim) can call
+//! it from its own build script.
 
-fn main() {
+pub fn main() {
     println!("cargo:rerun-if-changed=../torch_link.rs");
     let Ok(lib_dir) = std::env::var("DEP_TCH_LIBTORCH_LIB") else {
         return;

@@ -11,6 +11,7 @@
 
 pub mod adam;
 pub mod checkpoint;
+pub mod distributed;
 pub mod ema;
 pub mod losses;
 pub mod phases;

@@ -1,0 +1,2 @@
+// Stand-in for Gloo's header of this name (see ../../README.md).
+#pragma once

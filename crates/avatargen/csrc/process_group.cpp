@@ -1,0 +1,187 @@
+// The few c10d calls data-parallel training needs (rendezvous on a TCPStore, a Gloo or
+// NCCL process group, all-reduce, broadcast, barrier), as a C ABI for
+// `training/distributed/ffi.rs`. tch does not bind c10d.
+//
+// Every function catches what c10d throws and hands back its message: a peer that dies
+// or a collective that times out must end the job with a sentence, not abort the
+// process from inside a C++ exception crossing the FFI boundary.
+
+#include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
+#include <torch/csrc/distributed/c10d/TCPStore.hpp>
+#ifdef AVATARGEN_WITH_NCCL
+#include <torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp>
+#endif
+
+#include <chrono>
+#include <cstdint>
+#include <cstdlib>
+#include <cstring>
+#include <exception>
+#include <string>
+#include <vector>
+
+namespace {
+
+struct Group {
+  c10::intrusive_ptr<c10d::Store> store;
+  c10::intrusive_ptr<c10d::Backend> backend;
+  std::chrono::milliseconds timeout;
+};
+
+void write_error(char* error, size_t capacity, const std::string& message) {
+  if (error == nullptr || capacity == 0) {
+    return;
+  }
+  size_t n = message.size() < capacity - 1 ? message.size() : capacity - 1;
+  std::memcpy(error, message.data(), n);
+  error[n] = '\0';
+}
+
+// Runs `body`, turning any exception into a message and the return value -1.
+template <typename Body>
+int guarded(char* error, size_t capacity, Body body) {
+  try {
+    body();
+    return 0;
+  } catch (const std::exception& e) {
+    write_error(error, capacity, e.what());
+  } catch (...) {
+    write_error(error, capacity, "unknown C++ exception from c10d");
+  }
+  return -1;
+}
+
+bool is_loopback(const std::string& address) {
+  return address == "localhost" || address.rfind("127.", 0) == 0 || address == "::1";
+}
+
+// torch.distributed's own choice of Gloo device: the interface GLOO_SOCKET_IFNAME
+// names, else the address this host's name resolves to (falling back to loopback). A
+// job whose master is on loopback is on one machine, so loopback serves every rank.
+std::shared_ptr<gloo::transport::Device> gloo_device(const std::string& master) {
+  const char* interface = std::getenv("GLOO_SOCKET_IFNAME");
+  if (interface != nullptr && interface[0] != '\0') {
+    return c10d::ProcessGroupGloo::createDeviceForInterface(interface);
+  }
+  if (is_loopback(master)) {
+    return c10d::ProcessGroupGloo::createDeviceForHostname("127.0.0.1");
+  }
+  return c10d::ProcessGroupGloo::createDefaultDevice();
+}
+
+Group* as_group(void* group) { return static_cast<Group*>(group); }
+
+}  // namespace
+
+extern "C" {
+
+int avatargen_pg_has_nccl() {
+#ifdef AVATARGEN_WITH_NCCL
+  return 1;
+#else
+  return 0;
+#endif
+}
+
+// A process group of `world` ranks meeting at master:port (rank 0 serves the store).
+// `backend` is "gloo" or "nccl". Returns null and writes `error` on failure.
+void* avatargen_pg_create(const char* backend, const char* master, int port, int rank,
+                          int world, int64_t timeout_ms, char* error, size_t capacity) {
+  Group* created = nullptr;
+  int status = guarded(error, capacity, [&] {
+    std::string which(backend);
+    std::string address(master);
+    auto timeout = std::chrono::milliseconds(timeout_ms);
+    c10d::TCPStoreOptions store_options;
+    store_options.port = static_cast<std::uint16_t>(port);
+    store_options.isServer = rank == 0;
+    store_options.numWorkers = static_cast<std::size_t>(world);
+    store_options.waitWorkers = true;
+    store_options.timeout = timeout;
+    auto store = c10::make_intrusive<c10d::TCPStore>(address, store_options);
+    c10::intrusive_ptr<c10d::Backend> group;
+    if (which == "gloo") {
+      auto options = c10d::ProcessGroupGloo::Options::create(timeout);
+      options->devices.push_back(gloo_device(address));
+      group = c10::make_intrusive<c10d::ProcessGroupGloo>(store, rank, world, options);
+    } else if (which == "nccl") {
+#ifdef AVATARGEN_WITH_NCCL
+      auto options = c10d::ProcessGroupNCCL::Options::create();
+      options->timeout = timeout;
+      group = c10::make_intrusive<c10d::ProcessGroupNCCL>(store, rank, world, options);
+#else
+      throw std::runtime_error(
+          "this build has no NCCL (libtorch_cuda or NCCL's headers were missing when it "
+          "was compiled)");
+#endif
+    } else {
+      throw std::runtime_error("unknown backend `" + which + "` (gloo or nccl)");
+    }
+    created = new Group{store, group, timeout};
+  });
+  return status == 0 ? created : nullptr;
+}
+
+void avatargen_pg_destroy(void* group) { delete as_group(group); }
+
+// Sums `tensor` (an at::Tensor*, contiguous) over the ranks, in place.
+int avatargen_pg_all_reduce_sum(void* group, void* tensor, char* error, size_t capacity) {
+  return guarded(error, capacity, [&] {
+    Group* g = as_group(group);
+    std::vector<at::Tensor> tensors{*static_cast<at::Tensor*>(tensor)};
+    c10d::AllreduceOptions options;
+    options.reduceOp = c10d::ReduceOp::SUM;
+    options.timeout = g->timeout;
+    g->backend->allreduce(tensors, options)->wait(g->timeout);
+  });
+}
+
+// Replaces `tensor` on every rank by rank `root`'s.
+int avatargen_pg_broadcast(void* group, void* tensor, int root, char* error, size_t capacity) {
+  return guarded(error, capacity, [&] {
+    Group* g = as_group(group);
+    std::vector<at::Tensor> tensors{*static_cast<at::Tensor*>(tensor)};
+    c10d::BroadcastOptions options;
+    options.rootRank = root;
+    options.timeout = g->timeout;
+    g->backend->broadcast(tensors, options)->wait(g->timeout);
+  });
+}
+
+int avatargen_pg_barrier(void* group, char* error, size_t capacity) {
+  return guarded(error, capacity, [&] {
+    Group* g = as_group(group);
+    c10d::BarrierOptions options;
+    options.timeout = g->timeout;
+    g->backend->barrier(options)->wait(g->timeout);
+  });
+}
+
+// Sets `key` in the job's store (progress marks, read back when a collective fails).
+int avatargen_pg_store_set(void* group, const char* key, const char* value, char* error,
+                           size_t capacity) {
+  return guarded(error, capacity, [&] {
+    std::string text(value);
+    std::vector<uint8_t> bytes(text.begin(), text.end());
+    as_group(group)->store->set(key, bytes);
+  });
+}
+
+// Reads `key` without waiting: writes its value into `value` (NUL-terminated, cut at
+// `value_capacity`) and returns 1, or returns 0 when the key is not set, -1 on error.
+int avatargen_pg_store_get(void* group, const char* key, char* value, size_t value_capacity,
+                           char* error, size_t capacity) {
+  int found = 0;
+  int status = guarded(error, capacity, [&] {
+    Group* g = as_group(group);
+    if (!g->store->check({key})) {
+      return;
+    }
+    auto bytes = g->store->get(key);
+    write_error(value, value_capacity, std::string(bytes.begin(), bytes.end()));
+    found = 1;
+  });
+  return status == 0 ? found : -1;
+}
+
+}  // extern "C"

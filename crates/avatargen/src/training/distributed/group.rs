@@ -1,0 +1,262 @@
+//! A c10d process group (TCPStore rendezvous + ProcessGroupGloo or ProcessGroupNCCL)
+//! behind a safe interface: every call returns an error naming the operation and, when
+//! a peer is to blame, the rank that stopped taking part.
+
+use super::ffi;
+use anyhow::{bail, Result};
+use std::ffi::{c_char, c_void, CStr, CString};
+use std::time::Duration;
+use tch::{Device, Tensor};
+
+/// Room for c10d's error messages (they carry a C++ backtrace; the first lines matter).
+const ERROR_CAPACITY: usize = 4096;
+
+/// Which c10d backend carries the collectives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// CPUs (and CUDA tensors copied through the host when NCCL is not built in).
+    Gloo,
+    /// CUDA tensors, GPU to GPU.
+    Nccl,
+}
+
+impl Backend {
+    fn name(self) -> &'static str {
+        match self {
+            Backend::Gloo => "gloo",
+            Backend::Nccl => "nccl",
+        }
+    }
+
+    /// NCCL for CUDA training when this build has it, Gloo otherwise.
+    pub fn for_device(device: Device) -> Backend {
+        if device.is_cuda() && nccl_available() {
+            Backend::Nccl
+        } else {
+            Backend::Gloo
+        }
+    }
+}
+
+/// Whether the shim was compiled with ProcessGroupNCCL.
+pub fn nccl_available() -> bool {
+    // SAFETY: a constant function of the shim, no arguments.
+    unsafe { ffi::avatargen_pg_has_nccl() != 0 }
+}
+
+/// Why NCCL is or is not in this build (from the build script).
+pub fn nccl_build() -> &'static str {
+    env!("AVATARGEN_NCCL_BUILD")
+}
+
+/// Where and how a group meets.
+#[derive(Debug, Clone)]
+pub struct Rendezvous {
+    pub master_addr: String,
+    pub master_port: u16,
+    pub rank: usize,
+    pub world_size: usize,
+    /// The longest any rendezvous or collective may wait for the other ranks.
+    pub timeout: Duration,
+}
+
+pub struct ProcessGroup {
+    raw: *mut c_void,
+    pub rank: usize,
+    pub world_size: usize,
+    pub backend: Backend,
+    pub timeout: Duration,
+}
+
+/// First line of a c10d message: the rest is a C++ backtrace.
+fn first_lines(message: &str) -> String {
+    let kept: Vec<&str> = message
+        .lines()
+        .take_while(|l| !l.starts_with("Exception raised from"))
+        .take(4)
+        .collect();
+    kept.join(" ").trim().to_string()
+}
+
+fn message_of(buffer: &[c_char]) -> String {
+    // SAFETY: the shim always NUL-terminates within the capacity it was given, and the
+    // buffer starts zeroed.
+    let text = unsafe { CStr::from_ptr(buffer.as_ptr()) };
+    first_lines(&text.to_string_lossy())
+}
+
+impl ProcessGroup {
+    /// Joins the group: every rank blocks here until all `world_size` have arrived or
+    /// the timeout passes.
+    pub fn new(backend: Backend, at: &Rendezvous) -> Result<Self> {
+        if backend == Backend::Nccl && !nccl_available() {
+            bail!("NCCL was asked for but this build has none: {}", nccl_build());
+        }
+        let name = CString::new(backend.name())?;
+        let master = CString::new(at.master_addr.as_str())?;
+        let mut error = vec![0 as c_char; ERROR_CAPACITY];
+        // SAFETY: the strings outlive the call; `error` has the capacity passed.
+        let raw = unsafe {
+            ffi::avatargen_pg_create(
+                name.as_ptr(),
+                master.as_ptr(),
+                at.master_port as i32,
+                at.rank as i32,
+                at.world_size as i32,
+                at.timeout.as_millis() as i64,
+                error.as_mut_ptr(),
+                ERROR_CAPACITY,
+            )
+        };
+        if raw.is_null() {
+            bail!(
+                "rank {}: cannot join the {} process group of {} ranks at {}:{} within {} s: {}",
+                at.rank,
+                backend.name(),
+                at.world_size,
+                at.master_addr,
+                at.master_port,
+                at.timeout.as_secs(),
+                message_of(&error)
+            );
+        }
+        Ok(ProcessGroup {
+            raw,
+            rank: at.rank,
+            world_size: at.world_size,
+            backend,
+            timeout: at.timeout,
+        })
+    }
+
+    /// Runs a collective on `tensor` in place, through the host when Gloo meets a CUDA
+    /// tensor (Gloo's CUDA paths are not relied on).
+    fn collective(
+        &self,
+        what: &str,
+        tensor: &mut Tensor,
+        call: impl Fn(*mut c_void, *mut torch_sys::C_tensor, *mut c_char) -> i32,
+    ) -> Result<()> {
+        let through_host = self.backend == Backend::Gloo && tensor.device() != Device::Cpu;
+        let copied = through_host || !tensor.is_contiguous();
+        let mut work = if copied {
+            tensor.to_device(Device::Cpu).contiguous()
+        } else {
+            tensor.shallow_clone()
+        };
+        let mut error = vec![0 as c_char; ERROR_CAPACITY];
+        let status = call(self.raw, work.as_mut_ptr(), error.as_mut_ptr());
+        if status != 0 {
+            bail!("{}", self.failure(what, &message_of(&error)));
+        }
+        if copied {
+            tch::no_grad(|| tensor.copy_(&work));
+        }
+        Ok(())
+    }
+
+    /// Sums `tensor` over the ranks, in place on every rank.
+    pub fn all_reduce_sum(&self, tensor: &mut Tensor) -> Result<()> {
+        self.collective("all-reduce", tensor, |g, t, e| {
+            // SAFETY: `g` is this live group, `t` a live at::Tensor, `e` ERROR_CAPACITY long.
+            unsafe { ffi::avatargen_pg_all_reduce_sum(g, t, e, ERROR_CAPACITY) }
+        })
+    }
+
+    /// Replaces `tensor` on every rank by rank `root`'s.
+    pub fn broadcast(&self, tensor: &mut Tensor, root: usize) -> Result<()> {
+        self.collective("broadcast", tensor, |g, t, e| {
+            // SAFETY: as in `all_reduce_sum`.
+            unsafe { ffi::avatargen_pg_broadcast(g, t, root as i32, e, ERROR_CAPACITY) }
+        })
+    }
+
+    /// Returns once every rank has called it.
+    pub fn barrier(&self) -> Result<()> {
+        let mut error = vec![0 as c_char; ERROR_CAPACITY];
+        // SAFETY: live group; `error` has the capacity passed.
+        let status =
+            unsafe { ffi::avatargen_pg_barrier(self.raw, error.as_mut_ptr(), ERROR_CAPACITY) };
+        if status != 0 {
+            bail!("{}", self.failure("barrier", &message_of(&error)));
+        }
+        Ok(())
+    }
+
+    /// Records in the job's store that this rank has reached `mark` (e.g. a step), so
+    /// that a rank whose collective fails can name the ranks that fell behind.
+    pub fn mark_progress(&self, mark: u64) -> Result<()> {
+        let key = CString::new(format!("avatargen/progress/{}", self.rank))?;
+        let value = CString::new(mark.to_string())?;
+        let mut error = vec![0 as c_char; ERROR_CAPACITY];
+        // SAFETY: live group; the strings outlive the call.
+        let status = unsafe {
+            ffi::avatargen_pg_store_set(
+                self.raw,
+                key.as_ptr(),
+                value.as_ptr(),
+                error.as_mut_ptr(),
+                ERROR_CAPACITY,
+            )
+        };
+        if status != 0 {
+            bail!("{}", self.failure("progress mark", &message_of(&error)));
+        }
+        Ok(())
+    }
+
+    /// The last mark `rank` recorded, if the store can still be read.
+    fn progress_of(&self, rank: usize) -> Option<u64> {
+        let key = CString::new(format!("avatargen/progress/{rank}")).ok()?;
+        let mut value = vec![0 as c_char; 64];
+        let mut error = vec![0 as c_char; ERROR_CAPACITY];
+        // SAFETY: live group; buffers have the capacities passed.
+        let found = unsafe {
+            ffi::avatargen_pg_store_get(
+                self.raw,
+                key.as_ptr(),
+                value.as_mut_ptr(),
+                value.len(),
+                error.as_mut_ptr(),
+                ERROR_CAPACITY,
+            )
+        };
+        (found == 1).then(|| message_of(&value).parse().ok()).flatten()
+    }
+
+    /// The sentence for a failed collective: this rank, the operation, c10d's reason,
+    /// and the ranks whose progress marks are behind this one's (those that died or
+    /// hang), when the store (served by rank 0) still answers.
+    fn failure(&self, what: &str, reason: &str) -> String {
+        let mut text = format!(
+            "rank {} of {}: {what} failed (collective timeout {} s): {reason}",
+            self.rank,
+            self.world_size,
+            self.timeout.as_secs()
+        );
+        if let Some(own) = self.progress_of(self.rank) {
+            let behind: Vec<String> = (0..self.world_size)
+                .filter(|&r| r != self.rank)
+                .filter_map(|r| match self.progress_of(r) {
+                    Some(p) if p >= own => None,
+                    Some(p) => Some(format!("rank {r} (last at step {p})")),
+                    None => Some(format!("rank {r} (no progress recorded)")),
+                })
+                .collect();
+            if !behind.is_empty() {
+                text.push_str(&format!(
+                    "; behind this rank's step {own}: {}",
+                    behind.join(", ")
+                ));
+            }
+        }
+        text
+    }
+}
+
+impl Drop for ProcessGroup {
+    fn drop(&mut self) {
+        // SAFETY: `raw` came from avatargen_pg_create and is dropped once.
+        unsafe { ffi::avatargen_pg_destroy(self.raw) }
+    }
+}

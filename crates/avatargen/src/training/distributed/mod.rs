@@ -1,0 +1,12 @@
+//! Data-parallel training on libtorch's own torch.distributed engine (c10d): Gloo on
+//! CPUs, NCCL on GPUs, through the C++ shim `csrc/process_group.cpp`.
+//!
+//! - [`group`]: the process group (rendezvous, all-reduce, broadcast, barrier);
+//! - [`ffi`]: the shim's C ABI.
+//!
+//! Facts the shim rests on: `shared/notes/distributed.md`.
+
+pub mod ffi;
+pub mod group;
+
+pub use group::{nccl_available, nccl_build, Backend, ProcessGroup, Rendezvous};
