@@ -15,6 +15,7 @@
 //!   [`io`]: images and atomic writes; [`memory`]: what a config needs to train.
 
 pub mod apps;
+pub mod batch_shard;
 pub mod config;
 pub mod data;
 pub mod discriminator;

@@ -61,6 +61,8 @@ fn read_metrics(run: &Path) -> Vec<serde_json::Value> {
 /// A micro-config run of `steps` steps (4 images each) on `data` into `out`.
 fn micro_run(data: &Path, out: &Path, steps: usize, resume: bool) -> TrainOptions {
     TrainOptions {
+        batch: None,
+        world: None,
         data: data.to_path_buf(),
         out: out.to_path_buf(),
         config: micro_config(),
@@ -81,6 +83,8 @@ fn twenty_steps_stay_finite_and_the_discriminator_learns() {
     let data = dataset(dir.path());
     let out = dir.path().join("run");
     let options = TrainOptions {
+        batch: None,
+        world: None,
         data,
         out: out.clone(),
         config: micro_config(),
@@ -164,6 +168,8 @@ fn a_second_run_refuses_to_start_over_a_trained_one_and_leaves_it_as_it_was() {
     let data = dataset(dir.path());
     let out = dir.path().join("run");
     let options = |kimg: f64, minutes: Option<f64>| TrainOptions {
+        batch: None,
+        world: None,
         kimg,
         minutes,
         ..micro_run(&data, &out, 0, false)
@@ -229,6 +235,8 @@ fn resume_after_a_crash_leaves_one_row_per_step_and_no_temporaries() {
     })
     .unwrap();
     let err = run(&TrainOptions {
+        batch: None,
+        world: None,
         data: other,
         ..options(6, true)
     })
@@ -302,6 +310,8 @@ fn metrics_at_snapshots_go_into_the_log_and_plot() {
     // A snapshot after every two steps of 4 images.
     config.train.snapshot_kimg = 0.008;
     let options = TrainOptions {
+        batch: None,
+        world: None,
         data,
         out: out.clone(),
         config,

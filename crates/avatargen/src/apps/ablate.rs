@@ -245,6 +245,8 @@ pub fn run(request: &AblateRequest) -> Result<Vec<VariantResult>> {
             .unwrap_or(0.0);
         if seen < request.kimg {
             training::run(&TrainOptions {
+                batch: None,
+                world: None,
                 data: request.data.clone(),
                 out: dir.clone(),
                 config,

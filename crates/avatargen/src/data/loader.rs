@@ -7,6 +7,11 @@
 //! seed alone (not by the number of workers or thread timing), at most
 //! `W · (prefetch + 1)` batches are held in memory, and a training step finds its batch
 //! ready whenever the workers together decode faster than it consumes.
+//!
+//! In data-parallel training the stream's batches are global: with `world_size` W and
+//! `batch_size` B (per rank), batch `k` is positions `[kWB, (k+1)WB)` and rank r builds
+//! only its shard `[kWB + rB, kWB + (r+1)B)`, so the ranks together see exactly the
+//! batches one process of batch WB would, and a resume at step k on any W finds them.
 
 use super::dataset::Dataset;
 use super::error::DataError;
@@ -38,6 +43,9 @@ pub struct LoaderOptions {
     /// very batches the uninterrupted run would have (the schedule is a function of the
     /// seed and the position, so nothing before it is read).
     pub start_batch: u64,
+    /// This process's rank among `world_size` data-parallel ranks (0 of 1 alone).
+    pub rank: usize,
+    pub world_size: usize,
 }
 
 impl Default for LoaderOptions {
@@ -52,6 +60,8 @@ impl Default for LoaderOptions {
             workers: cores.saturating_sub(1).clamp(1, 8),
             prefetch: 2,
             start_batch: 0,
+            rank: 0,
+            world_size: 1,
         }
     }
 }
@@ -88,6 +98,15 @@ impl BatchLoader {
                 "batch size must be at least 1",
             ));
         }
+        if options.world_size == 0 || options.rank >= options.world_size {
+            return Err(DataError::file(
+                dataset.path(),
+                format!(
+                    "rank {} is not one of {} ranks",
+                    options.rank, options.world_size
+                ),
+            ));
+        }
         let weights = options.rebalance.map(|r| {
             let yaws: Vec<f32> = dataset
                 .entries()
@@ -110,6 +129,8 @@ impl BatchLoader {
                 dataset: Arc::clone(&dataset),
                 cursor: ScheduleCursor::new(schedule.clone()),
                 batch_size: options.batch_size,
+                shard_start: options.rank * options.batch_size,
+                global_batch: options.world_size * options.batch_size,
                 stop: Arc::clone(&stop),
             };
             let handle = std::thread::Builder::new()
@@ -137,7 +158,9 @@ impl BatchLoader {
             handles,
             stop,
             next: 0,
-            batches_per_epoch: dataset.len().div_ceil(options.batch_size),
+            batches_per_epoch: dataset
+                .len()
+                .div_ceil(options.batch_size * options.world_size),
         })
     }
 
@@ -179,6 +202,9 @@ struct Worker {
     dataset: Arc<Dataset>,
     cursor: ScheduleCursor,
     batch_size: usize,
+    /// Where this rank's shard starts in a global batch, and the global batch's size.
+    shard_start: usize,
+    global_batch: usize,
     stop: Arc<AtomicBool>,
 }
 
@@ -205,7 +231,8 @@ impl Worker {
         let mut indices = Vec::with_capacity(b);
         let mut flipped = Vec::with_capacity(b);
         for slot in 0..b {
-            let (index, flip) = self.cursor.item(k * b as u64 + slot as u64);
+            let position = k * self.global_batch as u64 + (self.shard_start + slot) as u64;
+            let (index, flip) = self.cursor.item(position);
             let image = self.dataset.read_image(reader, index)?;
             to_chw(
                 &image,

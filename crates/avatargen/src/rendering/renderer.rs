@@ -184,6 +184,22 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
     let rays = r * r;
     let chunk = options.ray_chunk.clamp(1, rays as usize) as i64;
     let backend = GeometryBackend::resolve(options.switches.geometry, cameras.device());
+    // The jitter is drawn body by body; a shard of a split batch makes and drops the
+    // other shards' draws, so each body's jitter is the one the whole batch gives it.
+    let (before, after) = crate::batch_shard::samples_around(batch.batch_size() as i64);
+    let skip_jitter = |bodies: i64| {
+        if options.jitter {
+            for _ in 0..bodies {
+                let mut start = 0;
+                while start < rays {
+                    let n = chunk.min(rays - start);
+                    let _ = Tensor::rand([n, per_ray], (Kind::Float, cameras.device()));
+                    start += n;
+                }
+            }
+        }
+    };
+    skip_jitter(before);
     for b in 0..batch.batch_size() {
         let (lo, hi) = batch
             .bodies
@@ -254,6 +270,7 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
         depths.push(Tensor::cat(&body_depths, 0));
         opacities.push(Tensor::cat(&body_opacities, 0));
     }
+    skip_jitter(after);
     let image = |parts: Vec<Tensor>| {
         Tensor::stack(&parts, 0)
             .view([batch.batch_size() as i64, r, r, -1])

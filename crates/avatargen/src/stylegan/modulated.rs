@@ -254,7 +254,13 @@ impl ModulatedConv2d {
             (Some(strength), _, NoiseMode::Random) => {
                 // Drawn in float32 whatever the block's kind, so the random stream and the
                 // noise images do not depend on the precision.
-                let n = Tensor::randn([b, 1, h, w], (Kind::Float, y.device()));
+                // Drawn for the whole batch when it is split over ranks (batch_shard).
+                let n = crate::batch_shard::batch_random(
+                    b,
+                    &[1, h, w],
+                    crate::batch_shard::Draw::Normal,
+                    (Kind::Float, y.device()),
+                );
                 let kind = y.kind();
                 y + cast(&(n * (strength * gain)), kind)
             }

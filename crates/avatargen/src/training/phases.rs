@@ -12,6 +12,7 @@
 //! moves the EMA. A loss that is not finite stops the step before any update.
 
 use super::ema;
+use crate::batch_shard::{batch_random, Draw};
 use super::losses;
 use super::trainer::{Discriminators, Trainer};
 use crate::config::LossConfig;
@@ -230,10 +231,10 @@ pub fn r1_regularisation(main: &DiscriminatorMain, batch_size: i64) -> Tensor {
 }
 
 /// Stops with the offending loss named when a loss is NaN or infinite (before any
-/// update, so the last checkpoint stays good).
-fn guard_finite(named: &[(&str, &Tensor)]) -> Result<()> {
-    for (name, t) in named {
-        let v = t.double_value(&[]);
+/// update, so the last checkpoint stays good). Data-parallel ranks pass the values
+/// averaged over the ranks, so that all of them stop at the same step.
+fn guard_finite(names: &[&str], values: &[f64]) -> Result<()> {
+    for (name, &v) in names.iter().zip(values) {
         if !v.is_finite() {
             bail!(
                 "loss `{name}` became {v}; stopping (the last checkpoint is the last good state)"
@@ -244,6 +245,16 @@ fn guard_finite(named: &[(&str, &Tensor)]) -> Result<()> {
 }
 
 impl Trainer {
+    /// The scalar values of `tensors`, averaged over the ranks in data-parallel
+    /// training.
+    fn averaged(&self, tensors: &[&Tensor]) -> Result<Vec<f64>> {
+        let values: Vec<f64> = tensors.iter().map(|t| t.double_value(&[])).collect();
+        match &self.data_parallel {
+            Some(d) => d.average(&values),
+            None => Ok(values),
+        }
+    }
+
     /// The batch on the device, its conditioning swap and head positions.
     fn step_batch(&self, images: &Tensor, cameras: &Tensor, bodies: &Tensor) -> StepBatch {
         let cfg = &self.config;
@@ -257,7 +268,8 @@ impl Trainer {
         // own label, so the discriminator never sees a camera and body that no real
         // image pairs; a conditioning that is not the judged label makes encoding
         // appearance in the camera (a per-image memory) pointless.
-        let swap = Tensor::rand([batch], (Kind::Float, self.device)).lt(cfg.train.swap_probability);
+        let swap = batch_random(batch, &[], Draw::Uniform, (Kind::Float, self.device))
+            .lt(cfg.train.swap_probability);
         let shuffled = cameras.roll([1], [0]);
         let conditioning_cameras = shuffled.where_self(&swap.unsqueeze(1), &cameras);
         let heads = project(
@@ -288,7 +300,28 @@ impl Trainer {
     }
 
     /// One generator update and one discriminator update on a batch, then the EMA.
+    ///
+    /// In data-parallel training the batch is this rank's shard of the global batch:
+    /// the step's random draws are the global batch's ([`crate::batch_shard`]),
+    /// gradients and running means are averaged over the ranks, the regularisers that
+    /// are means over ray samples are weighted by this rank's share of all ranks'
+    /// samples (so the average is the mean over every sample, as one process would take
+    /// it), and the logged losses are the ranks' averages.
     pub fn train_step(
+        &mut self,
+        images: &Tensor,
+        cameras: &Tensor,
+        bodies: &Tensor,
+    ) -> Result<StepMetrics> {
+        let local = images.size()[0];
+        let shard = self
+            .data_parallel
+            .as_ref()
+            .map(|d| d.shard(local as usize * d.world_size()));
+        crate::batch_shard::with_shard(shard, || self.sharded_step(images, cameras, bodies))
+    }
+
+    fn sharded_step(
         &mut self,
         images: &Tensor,
         cameras: &Tensor,
@@ -296,12 +329,19 @@ impl Trainer {
     ) -> Result<StepMetrics> {
         let started = Instant::now();
         tch::manual_seed((self.seed.wrapping_mul(1_000_003) ^ self.step) as i64);
+        if let Some(d) = &self.data_parallel {
+            d.group.mark_progress(self.step)?;
+        }
+        let world = self.data_parallel.as_ref().map_or(1, |d| d.world_size());
         let l = self.config.loss.clone();
         let batch = self.step_batch(images, cameras, bodies);
         let batch_size = batch.real.size()[0];
+        let global_batch = batch_size * world as i64;
         let input = GeneratorInput {
-            z: Tensor::randn(
-                [batch_size, self.config.generator.z_dim as i64],
+            z: batch_random(
+                batch_size,
+                &[self.config.generator.z_dim as i64],
+                Draw::Normal,
                 (Kind::Float, self.device),
             ),
             conditioning_camera: batch.fake.conditioning_cameras.shallow_clone(),
@@ -316,7 +356,22 @@ impl Trainer {
         self.discriminators.vs.freeze();
         let adversarial = generator_main(&self.discriminators, &batch, &out);
         let samples = out.samples.as_ref().context("training keeps sample data")?;
-        let reg = generator_regularisation(&l, samples);
+        let mut reg = generator_regularisation(&l, samples);
+        if let Some(d) = &self.data_parallel {
+            let own = samples.sdf.numel() as i64;
+            let all = d.sum_counts(&[own])?[0];
+            let share = if all > 0 {
+                own as f64 * world as f64 / all as f64
+            } else {
+                0.0
+            };
+            reg = GeneratorRegularisers {
+                eikonal: reg.eikonal * share,
+                minimal_surface: reg.minimal_surface * share,
+                deformation: reg.deformation * share,
+                prior: reg.prior * share,
+            };
+        }
         let diversity = if l.appearance_diversity > 0.0 {
             losses::appearance_diversity(
                 &out.raw_rgb,
@@ -328,20 +383,39 @@ impl Trainer {
             Tensor::zeros([], (Kind::Float, self.device))
         };
         let generator_loss = &adversarial + reg.weighted(&l) + &diversity * l.appearance_diversity;
-        let finite = guard_finite(&[
-            ("appearance_diversity", &diversity),
-            ("adversarial_g", &adversarial),
-            ("eikonal", &reg.eikonal),
-            ("minimal_surface", &reg.minimal_surface),
-            ("deformation", &reg.deformation),
-            ("prior", &reg.prior),
+        let names = [
+            "appearance_diversity",
+            "adversarial_g",
+            "eikonal",
+            "minimal_surface",
+            "deformation",
+            "prior",
+            "generator",
+        ];
+        let values = self.averaged(&[
+            &diversity,
+            &adversarial,
+            &reg.eikonal,
+            &reg.minimal_surface,
+            &reg.deformation,
+            &reg.prior,
+            &generator_loss,
         ]);
+        let finite = values
+            .as_ref()
+            .map_err(|e| anyhow::anyhow!("{e:#}"))
+            .and_then(|v| guard_finite(&names, v));
         if finite.is_ok() {
             super::adam::zero_grad(&self.generator_vs);
             generator_loss.backward();
         }
         self.discriminators.vs.unfreeze();
         finite?;
+        let g_values = values?;
+        if let Some(d) = &self.data_parallel {
+            d.average_gradients(&self.generator_vs)?;
+            d.average_buffers(&self.generator_vs)?;
+        }
         self.adam_g.update(&self.generator_vs);
         let seconds_generator = started.elapsed().as_secs_f64();
 
@@ -357,33 +431,41 @@ impl Trainer {
         // Lazy regularisation: the penalty of every r1_interval-th step stands for all.
         let r1_weight = l.r1_gamma / 2.0 * l.r1_interval.max(1) as f64;
         let total_d = &main.loss + &r1 * r1_weight;
-        guard_finite(&[("discriminator", &main.loss), ("r1", &r1)])?;
+        let d_values = self.averaged(&[
+            &main.loss,
+            &r1,
+            &main.real_logits.mean(Kind::Float),
+            &main.fake_logits.mean(Kind::Float),
+        ])?;
+        guard_finite(&["discriminator", "r1"], &d_values)?;
         super::adam::zero_grad(&self.discriminators.vs);
         total_d.backward();
+        if let Some(d) = &self.data_parallel {
+            d.average_gradients(&self.discriminators.vs)?;
+        }
         self.adam_d.update(&self.discriminators.vs);
         let seconds_discriminator = started.elapsed().as_secs_f64();
 
         let t = &self.config.train;
         let half_life = ema::half_life_kimg(t.ema_kimg, t.ema_rampup, self.images_seen);
-        let beta = ema::decay(batch_size as usize, half_life);
+        let beta = ema::decay(global_batch as usize, half_life);
         ema::update(&self.ema_vs, &self.generator_vs, beta);
         self.step += 1;
-        self.images_seen += batch_size as u64;
-        let value = |t: &Tensor| t.double_value(&[]);
+        self.images_seen += global_batch as u64;
         Ok(StepMetrics {
             step: self.step,
             kimg: self.images_seen as f64 / 1000.0,
-            generator: value(&generator_loss),
-            discriminator: value(&main.loss),
-            adversarial_g: value(&adversarial),
-            r1: value(&r1),
-            eikonal: value(&reg.eikonal),
-            minimal_surface: value(&reg.minimal_surface),
-            deformation: value(&reg.deformation),
-            prior: value(&reg.prior),
-            appearance_diversity: value(&diversity),
-            real_logit: main.real_logits.mean(Kind::Float).double_value(&[]),
-            fake_logit: main.fake_logits.mean(Kind::Float).double_value(&[]),
+            generator: g_values[6],
+            discriminator: d_values[0],
+            adversarial_g: g_values[1],
+            r1: d_values[1],
+            eikonal: g_values[2],
+            minimal_surface: g_values[3],
+            deformation: g_values[4],
+            prior: g_values[5],
+            appearance_diversity: g_values[0],
+            real_logit: d_values[2],
+            fake_logit: d_values[3],
             alpha: self.generator.field.alpha().double_value(&[0]),
             sec_per_kimg: 0.0,
             seconds_generator,

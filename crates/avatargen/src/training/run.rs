@@ -5,6 +5,7 @@
 //! would.
 
 use super::snapshot::{write_snapshot, SnapshotInputs};
+use super::distributed::{Backend, DataParallel, ProcessGroup, Rendezvous};
 use super::trainer::Trainer;
 use crate::config::Config;
 use crate::data::background::border_colour;
@@ -41,6 +42,11 @@ pub struct TrainOptions {
     pub progress: bool,
     /// Metrics computed at every snapshot and appended to the metrics log.
     pub evaluation: Option<TrainEvaluation>,
+    /// The global batch (`--batch`), split evenly over the ranks; None: the config's.
+    pub batch: Option<usize>,
+    /// This process's place in data-parallel training (torchrun's environment); None or
+    /// a world of 1: alone.
+    pub world: Option<Rendezvous>,
 }
 
 /// `avatargen train --metrics`: what to compute at each snapshot, on how many images.
@@ -247,6 +253,14 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
             "--minutes {m} must be a positive number"
         );
     }
+    let world = options.world.as_ref().filter(|w| w.world_size > 1);
+    let world_size = world.map_or(1, |w| w.world_size);
+    let rank = world.map_or(0, |w| w.rank);
+    // Only rank 0 writes into the run folder; the others train beside it.
+    let writer = rank == 0;
+    if let Some(batch) = options.batch {
+        check_global_batch(batch, world_size)?;
+    }
     let checkpoint_path = options.out.join(CHECKPOINT_FILE);
     // A trained run is never replaced by starting over in its folder.
     anyhow::ensure!(
@@ -254,18 +268,37 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         "{} already holds a run ({CHECKPOINT_FILE}): --resume continues it, --fresh moves it aside and starts a new one",
         options.out.display()
     );
-    std::fs::create_dir_all(&options.out)
-        .with_context(|| format!("cannot create {}", options.out.display()))?;
+    if writer {
+        std::fs::create_dir_all(&options.out)
+            .with_context(|| format!("cannot create {}", options.out.display()))?;
+    }
     let dataset = Arc::new(Dataset::open(&options.data, &OpenOptions::default())?);
     let mut trainer = if options.resume {
-        Trainer::resume(&checkpoint_path, options.device)?
+        let trainer = Trainer::resume(&checkpoint_path, options.device)?;
+        if let Some(batch) = options.batch {
+            anyhow::ensure!(
+                batch == trainer.config.train.batch_size,
+                "--batch {batch} is not the global batch of the run in {} ({}): a resumed run keeps its global batch (on any number of ranks); leave --batch out to continue it",
+                options.out.display(),
+                trainer.config.train.batch_size
+            );
+        }
+        trainer
     } else {
         let mut config = options.config.clone();
+        if let Some(batch) = options.batch {
+            config.train.batch_size = batch;
+        }
         if config.train.background_from_data && config.generator.background_rgb.is_none() {
             config.generator.background_rgb = Some(border_colour(&dataset, BACKGROUND_SAMPLE)?);
         }
         Trainer::new(&config, options.seed, options.device)?
     };
+    check_global_batch(trainer.config.train.batch_size, world_size)?;
+    if let Some(w) = world {
+        let group = ProcessGroup::new(Backend::for_device(options.device), w)?;
+        trainer.join(DataParallel { group })?;
+    }
     // The geometry backend is the machine's choice, not saved with the run.
     trainer.config.generator.geometry_backend = options.config.generator.geometry_backend;
     let labels = dataset.labels_digest();
@@ -280,18 +313,21 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
     trainer.data_labels = Some(labels);
     let config = trainer.config.clone();
     let loader_options = LoaderOptions {
-        batch_size: config.train.batch_size,
+        batch_size: config.train.batch_size / world_size,
         seed: trainer.seed,
         flip: config.train.flip,
         // The loader's stream is a function of its seed and position: starting at the
         // run's step puts a resumed run on the very batches the continuous run would
-        // see, without reading the ones before.
+        // see, without reading the ones before (on any number of ranks: the stream's
+        // batches are global ones).
         start_batch: trainer.step,
+        rank,
+        world_size,
         ..LoaderOptions::default()
     };
     let mut loader = BatchLoader::new(dataset.clone(), &loader_options)?;
     let target_images = (options.kimg * 1000.0) as u64;
-    let bar = if options.progress {
+    let bar = if options.progress && writer {
         ProgressBar::new(target_images)
     } else {
         ProgressBar::hidden()
@@ -300,36 +336,45 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         "train {bar:30} {pos}/{len} img {msg} [{elapsed}<{eta}]",
     )?);
     bar.set_position(trainer.images_seen.min(target_images));
-    remove_stale_temporaries(&options.out)?;
     let metrics_path = options.out.join(METRICS_FILE);
-    if options.resume {
-        tidy_log_for_resume(&metrics_path, trainer.step, trainer.images_seen)?;
-    } else if metrics_path.exists() {
-        // The log of a run that never wrote a checkpoint: kept beside, not appended to.
-        let old = options.out.join(format!("{METRICS_FILE}.old"));
-        std::fs::rename(&metrics_path, &old)
-            .with_context(|| format!("cannot move {} aside", metrics_path.display()))?;
-    }
-    let mut metrics_file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&metrics_path)
-        .with_context(|| format!("cannot open {}", options.out.join(METRICS_FILE).display()))?;
+    let mut metrics_file = if writer {
+        remove_stale_temporaries(&options.out)?;
+        if options.resume {
+            tidy_log_for_resume(&metrics_path, trainer.step, trainer.images_seen)?;
+        } else if metrics_path.exists() {
+            // The log of a run that never wrote a checkpoint: kept beside, not appended to.
+            let old = options.out.join(format!("{METRICS_FILE}.old"));
+            std::fs::rename(&metrics_path, &old)
+                .with_context(|| format!("cannot move {} aside", metrics_path.display()))?;
+        }
+        Some(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&metrics_path)
+                .with_context(|| {
+                    format!("cannot open {}", options.out.join(METRICS_FILE).display())
+                })?,
+        )
+    } else {
+        None
+    };
     let started = Instant::now();
     // Time spent evaluating snapshots, which the --minutes budget leaves out.
     let evaluating = std::cell::Cell::new(std::time::Duration::ZERO);
     let snapshot_every = (config.train.snapshot_kimg * 1000.0).max(1.0) as u64;
     let mut next_snapshot = (trainer.images_seen / snapshot_every + 1) * snapshot_every;
     let fixed = SnapshotInputs::new(&dataset, 4);
-    let mut evaluator = match &options.evaluation {
-        Some(spec) => Some(SnapshotEvaluator::new(spec, &trainer, &dataset)?),
-        None => None,
+    let mut evaluator = match (&options.evaluation, writer) {
+        (Some(spec), true) => Some(SnapshotEvaluator::new(spec, &trainer, &dataset)?),
+        _ => None,
     };
-    if let (Some(e), 0) = (evaluator.as_mut(), trainer.images_seen) {
+    if let (Some(e), Some(log), 0) = (evaluator.as_mut(), metrics_file.as_mut(), trainer.images_seen)
+    {
         // The untrained generator's figures: where every curve starts.
         let line = e.evaluate(&trainer, &dataset)?;
         evaluating.set(evaluating.get() + std::time::Duration::from_secs_f64(line.seconds));
-        append_json_line(&mut metrics_file, &metrics_path, &line)?;
+        append_json_line(log, &metrics_path, &line)?;
     }
     // The run's last snapshot is skipped when a periodic one fell on the same image.
     let mut last_snapshot = None;
@@ -348,12 +393,17 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
     };
     while trainer.images_seen < target_images {
         if let Some(m) = options.minutes {
-            if started
+            let out_of_time = started
                 .elapsed()
                 .saturating_sub(evaluating.get())
                 .as_secs_f64()
-                > m * 60.0
-            {
+                > m * 60.0;
+            // Rank 0's clock decides, so that every rank stops at the same step.
+            let out_of_time = match &trainer.data_parallel {
+                Some(d) => d.decided_by_rank_zero(out_of_time)?,
+                None => out_of_time,
+            };
+            if out_of_time {
                 break;
             }
         }
@@ -362,7 +412,10 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         let mut metrics = trainer.train_step(&batch.images, &batch.cameras, &batch.bodies)?;
         metrics.sec_per_kimg =
             step_started.elapsed().as_secs_f64() * 1000.0 / config.train.batch_size as f64;
-        append_json_line(&mut metrics_file, &metrics_path, &metrics)?;
+        let Some(log) = metrics_file.as_mut() else {
+            continue;
+        };
+        append_json_line(log, &metrics_path, &metrics)?;
         bar.set_position(trainer.images_seen.min(target_images));
         bar.set_message(format!(
             "kimg {:.2} G {:.3} D {:.3} R1 {:.3} eik {:.3} prior {:.4} {:.0} s/kimg",
@@ -375,13 +428,29 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
             metrics.sec_per_kimg
         ));
         if trainer.images_seen >= next_snapshot {
-            snapshot(&trainer, &mut metrics_file)?;
+            snapshot(&trainer, log)?;
             trainer.save(&checkpoint_path, &options.data)?;
             next_snapshot += snapshot_every;
         }
     }
     bar.finish_and_clear();
-    snapshot(&trainer, &mut metrics_file)?;
-    trainer.save(&checkpoint_path, &options.data)?;
+    if let Some(log) = metrics_file.as_mut() {
+        snapshot(&trainer, log)?;
+        trainer.save(&checkpoint_path, &options.data)?;
+    }
+    if let Some(d) = &trainer.data_parallel {
+        // The others wait for rank 0's last checkpoint, so that the job ends (and a
+        // launcher reports success) only once it is written.
+        d.group.barrier()?;
+    }
     Ok(trainer)
+}
+
+/// The global batch must split evenly over the ranks.
+pub fn check_global_batch(batch: usize, world_size: usize) -> Result<()> {
+    anyhow::ensure!(
+        batch >= 1 && batch.is_multiple_of(world_size),
+        "--batch {batch} does not split evenly over {world_size} ranks: the global batch must be a positive multiple of the number of ranks (each rank takes --batch / ranks)"
+    );
+    Ok(())
 }

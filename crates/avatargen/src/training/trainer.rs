@@ -2,6 +2,8 @@
 //! optimisers and the counters, saved into one checkpoint and resumed exactly.
 
 use super::adam::Adam;
+use super::distributed::data_parallel::named_moments;
+use super::distributed::DataParallel;
 use super::checkpoint::{self, named_variables, GENERATOR_PREFIX, TRAINING_GENERATOR_PREFIX};
 use crate::config::Config;
 use crate::discriminator::{Discriminator, DiscriminatorConfig};
@@ -10,7 +12,7 @@ use anyhow::{bail, Context, Result};
 use avatargen_body::BodyModel;
 use std::collections::BTreeMap;
 use std::path::Path;
-use tch::{nn, Device};
+use tch::{nn, Device, Tensor};
 
 /// Prefixes of the other tensors of a training checkpoint.
 const DISCRIMINATOR_PREFIX: &str = "discriminator";
@@ -57,6 +59,8 @@ pub struct Trainer {
     /// its checkpoints so that a resume on other data is refused (absent in checkpoints
     /// written before it was).
     pub data_labels: Option<String>,
+    /// The process group of data-parallel training ([`Trainer::join`]); None alone.
+    pub data_parallel: Option<DataParallel>,
 }
 
 impl Trainer {
@@ -91,7 +95,50 @@ impl Trainer {
             images_seen: 0,
             seed,
             data_labels: None,
+            data_parallel: None,
         })
+    }
+
+    /// Makes this trainer one rank of data-parallel training: the networks, the EMA,
+    /// the optimiser moments and the counters become rank 0's (on a fresh start the
+    /// seeds already agree; on a resume every rank read a checkpoint, and rank 0's is
+    /// the one that counts), checked for the same shapes and counters everywhere.
+    pub fn join(&mut self, data_parallel: DataParallel) -> Result<()> {
+        let d = &data_parallel;
+        let counters = [
+            self.step as f64,
+            self.images_seen as f64,
+            self.adam_g.step as f64,
+            self.adam_d.step as f64,
+            self.seed as f64,
+        ];
+        let mut root = Tensor::from_slice(&counters);
+        d.group.broadcast(&mut root, 0)?;
+        let root = Vec::<f64>::try_from(&root)?;
+        anyhow::ensure!(
+            root == counters,
+            "rank {}: its run (step {}, {} images, seed {}) is not rank 0's (step {}, {} images, seed {}): every rank must start or resume the same run",
+            d.rank(),
+            counters[0],
+            counters[1],
+            counters[4],
+            root[0],
+            root[1],
+            root[4]
+        );
+        d.broadcast_variables("generator", &self.generator_vs)?;
+        d.broadcast_variables("generator average", &self.ema_vs)?;
+        d.broadcast_variables("discriminators", &self.discriminators.vs)?;
+        d.broadcast_named(
+            "generator optimiser state",
+            &named_moments(&self.adam_g.first, &self.adam_g.second),
+        )?;
+        d.broadcast_named(
+            "discriminator optimiser state",
+            &named_moments(&self.adam_d.first, &self.adam_d.second),
+        )?;
+        self.data_parallel = Some(data_parallel);
+        Ok(())
     }
 
     /// Neural rendering resolution at the current point of the growth schedule.

@@ -137,6 +137,8 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
             .with_context(|| format!("cannot clear {}", run_dir.display()))?;
     }
     let trainer = training::run(&TrainOptions {
+        batch: None,
+        world: None,
         data: data.clone(),
         out: run_dir.clone(),
         config,

@@ -2,11 +2,14 @@
 //! CPUs, NCCL on GPUs, through the C++ shim `csrc/process_group.cpp`.
 //!
 //! - [`group`]: the process group (rendezvous, all-reduce, broadcast, barrier);
+//! - [`data_parallel`]: what a training step asks of it (gradient buckets, broadcasts);
 //! - [`ffi`]: the shim's C ABI.
 //!
 //! Facts the shim rests on: `shared/notes/distributed.md`.
 
+pub mod data_parallel;
 pub mod ffi;
 pub mod group;
 
+pub use data_parallel::DataParallel;
 pub use group::{nccl_available, nccl_build, Backend, ProcessGroup, Rendezvous};
