@@ -150,6 +150,74 @@ struct TrainArgs {
     /// TorchScript monocular depth network for depth.
     #[arg(long)]
     depth_model: Option<PathBuf>,
+    /// The global batch (default: the config's), split evenly over the ranks; a
+    /// resumed run keeps its own.
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Data-parallel training on this machine: starts N workers of this program (Gloo
+    /// on CPUs, NCCL on GPUs, one GPU each) and stops them all when one fails. Under
+    /// torchrun (or anything that sets RANK, WORLD_SIZE, MASTER_ADDR, MASTER_PORT)
+    /// leave it out: each process is a rank already (README, "Training on several GPUs").
+    #[arg(long)]
+    nproc: Option<usize>,
+    /// Seconds a rank waits for the others at a collective before the job fails naming
+    /// the ranks that fell behind.
+    #[arg(long, default_value_t = avatargen::training::distributed::DEFAULT_TIMEOUT.as_secs())]
+    collective_timeout: u64,
+}
+
+/// This program's arguments for the workers `--nproc` starts: the same, less the flags
+/// that only the launching process acts on.
+fn worker_arguments(launcher_only: &[&str], with_value: &[&str]) -> Vec<std::ffi::OsString> {
+    let mut out = Vec::new();
+    let mut arguments = std::env::args_os().skip(1);
+    while let Some(argument) = arguments.next() {
+        let text = argument.to_string_lossy();
+        let flag = text.split('=').next().unwrap_or_default();
+        if with_value.contains(&flag) {
+            if !text.contains('=') {
+                arguments.next();
+            }
+            continue;
+        }
+        if launcher_only.contains(&flag) {
+            continue;
+        }
+        out.push(argument);
+    }
+    out
+}
+
+/// The device of a rank: its GPU by local rank when there are GPUs, else the CPU.
+fn rank_device(local_rank: usize) -> tch::Device {
+    let gpus = tch::Cuda::device_count().max(0) as usize;
+    if tch::Cuda::is_available() && gpus > 0 {
+        tch::Device::Cuda(local_rank % gpus)
+    } else {
+        tch::Device::Cpu
+    }
+}
+
+/// This process's launch under torchrun's environment, refusing `--nproc` there.
+fn launch_of_environment(
+    nproc: Option<usize>,
+    timeout_seconds: u64,
+) -> Result<Option<avatargen::training::distributed::Launch>> {
+    anyhow::ensure!(
+        timeout_seconds >= 1,
+        "--collective-timeout {timeout_seconds} must be at least 1 second"
+    );
+    let launch = avatargen::training::distributed::from_environment(
+        std::time::Duration::from_secs(timeout_seconds),
+    )?;
+    if let (Some(_), Some(l)) = (nproc, &launch) {
+        anyhow::bail!(
+            "--nproc starts its own workers, but this process is already rank {} of {} (WORLD_SIZE is set): leave --nproc out under torchrun",
+            l.rendezvous.rank,
+            l.rendezvous.world_size
+        );
+    }
+    Ok(launch)
 }
 
 #[derive(clap::Args)]
@@ -309,14 +377,27 @@ enum BenchWhat {
         /// `tiny`, `paper` or a config JSON.
         #[arg(long, default_value = "paper")]
         config: String,
+        /// Batch of each process (of each rank with --nproc).
         #[arg(long, default_value_t = 1)]
         batch: usize,
         /// Timed steps after the first (which computes R1).
         #[arg(long, default_value_t = 3)]
         steps: usize,
-        /// Time only this geometry backend (default: a row for each).
+        /// Time only this geometry backend (default: a row for each; with --nproc the
+        /// device's default).
         #[arg(long, value_parser = parse_geometry)]
         geometry: Option<GeometryBackend>,
+        /// Data-parallel scaling: times 1 process, then N local ranks (`train --nproc`'s
+        /// workers) at the same batch per rank, and reports sec/kimg and the scaling
+        /// efficiency against 1 process.
+        #[arg(long)]
+        nproc: Option<usize>,
+        /// Seconds a rank waits for the others at a collective.
+        #[arg(long, default_value_t = avatargen::training::distributed::DEFAULT_TIMEOUT.as_secs())]
+        collective_timeout: u64,
+        /// Where rank 0 writes its row as JSON (the launcher of --nproc reads it).
+        #[arg(long, hide = true)]
+        report: Option<PathBuf>,
     },
     /// k-NN and signed-distance queries per second beside brute force with tch.
     Geometry {
@@ -867,7 +948,29 @@ fn main() -> Result<()> {
         },
         Command::Data { command } => data::run(command),
         Command::Train(args) => {
-            if args.fresh {
+            let launch = launch_of_environment(args.nproc, args.collective_timeout)?;
+            if let Some(workers) = args.nproc {
+                if let Some(batch) = args.batch {
+                    avatargen::training::run::check_global_batch(batch, workers)?;
+                }
+                if args.fresh {
+                    if let Some(aside) = avatargen::training::move_run_aside(&args.out)? {
+                        eprintln!(
+                            "moved the run in {} to {}",
+                            args.out.display(),
+                            aside.display()
+                        );
+                    }
+                }
+                avatargen::training::distributed::spawn_local_workers(
+                    workers,
+                    &worker_arguments(&["--fresh"], &["--nproc"]),
+                )?;
+                eprintln!("wrote {}", args.out.display());
+                return Ok(());
+            }
+            let rank = launch.as_ref().map_or(0, |l| l.rendezvous.rank);
+            if args.fresh && rank == 0 {
                 if let Some(aside) = avatargen::training::move_run_aside(&args.out)? {
                     eprintln!(
                         "moved the run in {} to {}",
@@ -903,8 +1006,13 @@ fn main() -> Result<()> {
                 minutes: args.minutes,
                 resume: args.resume,
                 seed: args.seed,
-                device: tch::Device::cuda_if_available(),
+                device: match &launch {
+                    Some(l) => rank_device(l.local_rank),
+                    None => tch::Device::cuda_if_available(),
+                },
                 progress: true,
+                batch: args.batch,
+                world: launch.map(|l| l.rendezvous),
                 evaluation: match &args.metrics {
                     Some(list) => Some(avatargen::training::TrainEvaluation {
                         metrics: avatargen::evaluation::Metric::parse_list(list)?,
@@ -918,7 +1026,9 @@ fn main() -> Result<()> {
                 },
             };
             avatargen::training::run(&options)?;
-            eprintln!("wrote {}", options.out.display());
+            if rank == 0 {
+                eprintln!("wrote {}", options.out.display());
+            }
             Ok(())
         }
         Command::Demo {
@@ -1010,6 +1120,66 @@ fn evaluate(args: Box<EvalArgs>) -> Result<()> {
     Ok(())
 }
 
+/// `bench training --nproc N`: one process, then N ranks, each started as `train
+/// --nproc`'s workers are, and the table of their rows.
+fn bench_scaling(workers: usize) -> Result<()> {
+    let mut counts = vec![1];
+    if workers > 1 {
+        counts.push(workers);
+    }
+    let mut rows = Vec::new();
+    for ranks in counts {
+        let report = std::env::temp_dir().join(format!(
+            "avatargen-bench-{}-{ranks}.json",
+            std::process::id()
+        ));
+        let mut arguments = worker_arguments(&[], &["--nproc", "--report"]);
+        arguments.extend(["--report".into(), report.clone().into_os_string()]);
+        eprintln!("timing training on {ranks} rank(s) ...");
+        avatargen::training::distributed::spawn_local_workers(ranks, &arguments)?;
+        let text = std::fs::read_to_string(&report)
+            .with_context(|| format!("rank 0 left no report at {}", report.display()))?;
+        let _ = std::fs::remove_file(&report);
+        rows.push(serde_json::from_str::<apps::bench::training::ScalingRow>(&text)?);
+    }
+    println!("data-parallel training, batch {} per rank:", rows[0].batch_per_rank);
+    print!("{}", apps::bench::training::scaling_table(&rows));
+    Ok(())
+}
+
+/// One rank of `bench training --nproc` (or of a torchrun job running the bench).
+fn bench_rank(
+    config: &str,
+    batch: usize,
+    steps: usize,
+    geometry: Option<GeometryBackend>,
+    launch: avatargen::training::distributed::Launch,
+    report: Option<PathBuf>,
+) -> Result<()> {
+    use avatargen::training::distributed::{Backend, DataParallel, ProcessGroup};
+    let device = rank_device(launch.local_rank);
+    let mut config = Config::named(config)?;
+    config.generator.geometry_backend = geometry;
+    let at = &launch.rendezvous;
+    let data_parallel = if at.world_size > 1 {
+        Some(DataParallel {
+            group: ProcessGroup::new(Backend::for_device(device), at)?,
+        })
+    } else {
+        None
+    };
+    let row = apps::bench::training::bench_training(&config, batch, steps, device, data_parallel)?;
+    if at.rank == 0 {
+        let row = apps::bench::training::ScalingRow::from(&row);
+        match report {
+            Some(path) => std::fs::write(&path, serde_json::to_string(&row)?)
+                .with_context(|| format!("cannot write {}", path.display()))?,
+            None => print!("{}", apps::bench::training::scaling_table(&[row])),
+        }
+    }
+    Ok(())
+}
+
 fn bench(what: BenchWhat) -> Result<()> {
     let device = tch::Device::cuda_if_available();
     match what {
@@ -1044,7 +1214,17 @@ fn bench(what: BenchWhat) -> Result<()> {
             batch,
             steps,
             geometry,
+            nproc,
+            collective_timeout,
+            report,
         } => {
+            let launch = launch_of_environment(nproc, collective_timeout)?;
+            if let Some(workers) = nproc {
+                return bench_scaling(workers);
+            }
+            if let Some(l) = launch {
+                return bench_rank(&config, batch, steps, geometry, l, report);
+            }
             let mut config = Config::named(&config)?;
             let mut rows = Vec::new();
             for backend in bench_backends(geometry) {
@@ -1055,7 +1235,7 @@ fn bench(what: BenchWhat) -> Result<()> {
                 );
                 config.generator.geometry_backend = Some(backend);
                 rows.push(apps::bench::training::bench_training(
-                    &config, batch, steps, device,
+                    &config, batch, steps, device, None,
                 )?);
             }
             println!("training on {device:?}:");

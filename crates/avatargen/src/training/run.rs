@@ -262,9 +262,10 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         check_global_batch(batch, world_size)?;
     }
     let checkpoint_path = options.out.join(CHECKPOINT_FILE);
-    // A trained run is never replaced by starting over in its folder.
+    // A trained run is never replaced by starting over in its folder (rank 0 judges:
+    // under `--fresh` it is the one that moves the old run aside).
     anyhow::ensure!(
-        options.resume || !checkpoint_path.exists(),
+        options.resume || !writer || !checkpoint_path.exists(),
         "{} already holds a run ({CHECKPOINT_FILE}): --resume continues it, --fresh moves it aside and starts a new one",
         options.out.display()
     );

@@ -6,6 +6,7 @@ use crate::apps::cameras::portrait_camera;
 use crate::config::Config;
 use crate::model::GeometryBackend;
 use crate::model::PosedBodies;
+use crate::training::distributed::DataParallel;
 use crate::training::Trainer;
 use anyhow::Result;
 use avatargen_body::assets::asset_pose;
@@ -32,16 +33,21 @@ pub struct TrainingBench {
     /// The geometry backend the steps ran with (`config.generator.geometry_backend`,
     /// or the device's default).
     pub geometry: GeometryBackend,
+    /// Data-parallel ranks that took the steps together (`batch_size` images each).
+    pub ranks: usize,
 }
 
 /// Times `steps` training steps of `config` at `batch_size` on random images labelled
 /// with the walk pose and portrait cameras (content does not change the cost): a warm-up
-/// step, `steps` steps without R1 (median), and one with it.
+/// step, `steps` steps without R1 (median), and one with it. With `data_parallel`,
+/// `batch_size` is each rank's and the steps are the ranks' steps together (gradient
+/// all-reduce included); sec/kimg counts every rank's images.
 pub fn bench_training(
     config: &Config,
     batch_size: usize,
     steps: usize,
     device: Device,
+    data_parallel: Option<DataParallel>,
 ) -> Result<TrainingBench> {
     anyhow::ensure!(
         (1..=1024).contains(&batch_size),
@@ -49,8 +55,12 @@ pub fn bench_training(
     );
     anyhow::ensure!(steps >= 1, "--steps must be at least 1");
     let mut config = config.clone();
-    config.train.batch_size = batch_size;
+    let ranks = data_parallel.as_ref().map_or(1, |d| d.world_size());
+    config.train.batch_size = batch_size * ranks;
     let mut trainer = Trainer::new(&config, 0, device)?;
+    if let Some(d) = data_parallel {
+        trainer.join(d)?;
+    }
     let pose = asset_pose("walk")?;
     let one_body = Tensor::from_slice(&pose.to_vector()).view([1, -1]);
     let bodies = one_body.repeat([batch_size as i64, 1]);
@@ -91,11 +101,12 @@ pub fn bench_training(
         batch_size,
         plain_step,
         r1_step,
-        sec_per_kimg: per_step * 1000.0 / batch_size as f64,
+        sec_per_kimg: per_step * 1000.0 / (batch_size * ranks) as f64,
         generator_half: Duration::from_secs_f64(generator_half),
         discriminator_half: Duration::from_secs_f64(discriminator_half),
         peak_memory: peak_resident_memory(),
         geometry: GeometryBackend::resolve(config.generator.geometry_backend, device),
+        ranks,
     })
 }
 
@@ -133,4 +144,73 @@ pub fn training_table(rows: &[TrainingBench]) -> String {
         );
     }
     out
+}
+
+/// One row of `bench training --nproc`: what a data-parallel run of `ranks` ranks
+/// measured (rank 0's clock), passed from the workers to the launcher as JSON.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct ScalingRow {
+    pub ranks: usize,
+    pub batch_per_rank: usize,
+    pub step_seconds: f64,
+    pub sec_per_kimg: f64,
+}
+
+impl From<&TrainingBench> for ScalingRow {
+    fn from(b: &TrainingBench) -> Self {
+        ScalingRow {
+            ranks: b.ranks,
+            batch_per_rank: b.batch_size,
+            step_seconds: b.plain_step.as_secs_f64(),
+            sec_per_kimg: b.sec_per_kimg,
+        }
+    }
+}
+
+/// Scaling efficiency of `row` against one process at the same batch per rank: its
+/// throughput over `ranks` times the single process's (1 is perfect scaling).
+pub fn scaling_efficiency(alone: &ScalingRow, row: &ScalingRow) -> f64 {
+    alone.sec_per_kimg / (row.sec_per_kimg * row.ranks as f64)
+}
+
+/// The rows as a table, efficiency against the first (one process).
+pub fn scaling_table(rows: &[ScalingRow]) -> String {
+    use std::fmt::Write;
+    let mut out = format!(
+        "{:>6} {:>10} {:>12} {:>10} {:>12} {:>11}\n",
+        "ranks", "batch/rank", "global batch", "step s", "sec/kimg", "efficiency"
+    );
+    for r in rows {
+        let _ = writeln!(
+            out,
+            "{:>6} {:>10} {:>12} {:>10.3} {:>12.1} {:>10.0}%",
+            r.ranks,
+            r.batch_per_rank,
+            r.ranks * r.batch_per_rank,
+            r.step_seconds,
+            r.sec_per_kimg,
+            100.0 * scaling_efficiency(&rows[0], r)
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn efficiency_is_throughput_over_ranks_times_one_process() {
+        let row = |ranks, sec_per_kimg| ScalingRow {
+            ranks,
+            batch_per_rank: 2,
+            step_seconds: 1.0,
+            sec_per_kimg,
+        };
+        // Two ranks taking the same step time: twice the images, half the sec/kimg.
+        assert!((scaling_efficiency(&row(1, 100.0), &row(2, 50.0)) - 1.0).abs() < 1e-12);
+        // Two ranks no faster than one in all: 50 %.
+        assert!((scaling_efficiency(&row(1, 100.0), &row(2, 100.0)) - 0.5).abs() < 1e-12);
+        assert!(scaling_table(&[row(1, 100.0), row(2, 75.0)]).contains("67%"));
+    }
 }
