@@ -211,7 +211,8 @@ fn two_ranks_of_batch_two_train_as_one_process_of_batch_four() {
     let ranks = train(&f, "ranks", STEPS, Some(2), false);
     assert_eq!(step_rows(&ranks).len(), STEPS);
     assert_same_losses(&alone, &ranks, 1e-4);
-    assert_same_checkpoints(&alone, &ranks, 1e-4);
+    let largest = assert_same_checkpoints(&alone, &ranks, 1e-4);
+    eprintln!("largest relative difference of a checkpoint tensor: {largest:e}");
 }
 
 #[test]
@@ -223,7 +224,8 @@ fn a_two_rank_checkpoint_resumes_on_one_process_as_the_two_rank_run_continues() 
     // One process at the same global batch takes over the two ranks' checkpoint.
     let resumed = train(&f, "resumed", STEPS, None, true);
     assert_same_losses(&continuous, &resumed, 1e-4);
-    assert_same_checkpoints(&continuous, &resumed, 1e-4);
+    let largest = assert_same_checkpoints(&continuous, &resumed, 1e-4);
+    eprintln!("largest relative difference of a checkpoint tensor: {largest:e}");
 }
 
 /// The processes whose parent is `pid` (Linux `/proc`).
