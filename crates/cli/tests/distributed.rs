@@ -1,7 +1,7 @@
 //! Data-parallel training through the built binary on CPU ranks with Gloo, as a user
 //! runs it (`avatargen train --nproc N`): two ranks of batch B train as one process of
 //! batch 2B, a two-rank checkpoint resumes on one process and continues as the
-//! two-rank run does, and a killed worker ends the job naming its rank.
+//! two-rank run does, and a killed or hung worker ends the job naming its rank.
 //!
 //! The config is the micro one of the training tests with the two batch statistics that
 //! stay within a rank by design (as in StyleGAN2-ADA and EG3D, whose GPUs each keep
@@ -246,10 +246,11 @@ fn rank_of(pid: u32) -> Option<String> {
         .find_map(|v| v.strip_prefix("RANK=").map(str::to_string))
 }
 
-#[test]
-fn a_killed_worker_stops_the_job_naming_its_rank() {
-    let f = fixture();
-    let out = f.root.join("killed");
+/// Starts a long two-rank job, waits until it trains, then sends rank 1 `signal`; returns
+/// the job's exit status and stderr (bounded waits, so that a broken launcher fails the
+/// test instead of hanging it), rank 1's process id and the workers' ids.
+fn signal_rank_one(f: &Fixture, name: &str, signal: &str, timeout: &str) -> (std::process::ExitStatus, String, u32, Vec<u32>) {
+    let out = f.root.join(name);
     let mut job = avatargen(&[
         "train".into(),
         "--data".into(),
@@ -263,14 +264,12 @@ fn a_killed_worker_stops_the_job_naming_its_rank() {
         "--nproc".into(),
         "2".into(),
         "--collective-timeout".into(),
-        "60".into(),
+        timeout.into(),
     ])
     .stderr(Stdio::piped())
     .stdout(Stdio::null())
     .spawn()
     .unwrap();
-    // Waits (bounded, so that a broken launcher fails the test instead of hanging it)
-    // until the ranks train: rank 0 has logged a step.
     let deadline = Instant::now() + Duration::from_secs(600);
     while step_rows_if_any(&out) == 0 {
         assert!(Instant::now() < deadline, "the job never trained");
@@ -283,36 +282,61 @@ fn a_killed_worker_stops_the_job_naming_its_rank() {
         .copied()
         .find(|&pid| rank_of(pid).as_deref() == Some("1"))
         .expect("rank 1 is a child of the launcher");
-    let killed = Command::new("kill")
-        .args(["-9", &victim.to_string()])
+    let sent = Command::new("kill")
+        .args([signal, &victim.to_string()])
         .status()
         .unwrap();
-    assert!(killed.success());
-    let deadline = Instant::now() + Duration::from_secs(120);
+    assert!(sent.success());
+    let deadline = Instant::now() + Duration::from_secs(300);
     let status = loop {
         if let Some(status) = job.try_wait().unwrap() {
             break status;
         }
         if Instant::now() > deadline {
             let _ = job.kill();
-            panic!("the job went on after its rank 1 was killed");
+            for pid in &workers {
+                let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+            }
+            panic!("the job went on after its rank 1 got {signal}");
         }
         std::thread::sleep(Duration::from_millis(100));
     };
     let mut stderr = String::new();
     std::io::Read::read_to_string(job.stderr.as_mut().unwrap(), &mut stderr).unwrap();
-    assert!(!status.success(), "the job succeeded: {stderr}");
-    assert!(
-        stderr.contains(&format!("rank 1 of 2 (process {victim}) was killed by signal 9")),
-        "{stderr}"
-    );
-    // The launcher stopped (and reaped) rank 0 too: none of its workers is left.
-    for pid in workers {
+    // The launcher stopped (and reaped) every worker: none is left.
+    for pid in &workers {
         assert!(
             !Path::new(&format!("/proc/{pid}")).exists(),
             "worker {pid} outlived the job"
         );
     }
+    (status, stderr, victim, workers)
+}
+
+#[test]
+fn a_killed_worker_stops_the_job_naming_its_rank() {
+    let f = fixture();
+    let (status, stderr, victim, _) = signal_rank_one(&f, "killed", "-KILL", "60");
+    assert!(!status.success(), "the job succeeded: {stderr}");
+    assert!(
+        stderr.contains(&format!("rank 1 of 2 (process {victim}) was killed by signal 9")),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_hung_worker_ends_the_job_after_the_collective_timeout_naming_its_rank() {
+    let f = fixture();
+    // Stopped, rank 1 neither dies nor answers: only the timeout can end the job.
+    let (status, stderr, _, _) = signal_rank_one(&f, "hung", "-STOP", "5");
+    assert!(!status.success(), "the job succeeded: {stderr}");
+    assert!(
+        stderr.contains("rank 0 of 2: ")
+            && stderr.contains("failed within the 5 s collective timeout")
+            && stderr.contains("not there: rank 1 (stopped before it"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("rank 0 of 2 (process"), "{stderr}");
 }
 
 fn step_rows_if_any(run: &Path) -> usize {

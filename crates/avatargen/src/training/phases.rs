@@ -330,7 +330,7 @@ impl Trainer {
         let started = Instant::now();
         tch::manual_seed((self.seed.wrapping_mul(1_000_003) ^ self.step) as i64);
         if let Some(d) = &self.data_parallel {
-            d.group.mark_progress(self.step)?;
+            d.group.mark_progress(self.step);
         }
         let world = self.data_parallel.as_ref().map_or(1, |d| d.world_size());
         let l = self.config.loss.clone();

@@ -5,6 +5,7 @@
 use super::ffi;
 use anyhow::{bail, Result};
 use std::ffi::{c_char, c_void, CStr, CString};
+use std::cell::Cell;
 use std::time::Duration;
 use tch::{Device, Tensor};
 
@@ -66,6 +67,11 @@ pub struct ProcessGroup {
     pub world_size: usize,
     pub backend: Backend,
     pub timeout: Duration,
+    /// Collectives this rank has entered, and the training step it is on: published in
+    /// the job's store before each collective, so that when one fails the ranks that
+    /// stopped advancing (died or hang) can be named.
+    collectives: Cell<u64>,
+    step: Cell<u64>,
 }
 
 /// First line of a c10d message: the rest is a C++ backtrace.
@@ -126,6 +132,8 @@ impl ProcessGroup {
             world_size: at.world_size,
             backend,
             timeout: at.timeout,
+            collectives: Cell::new(0),
+            step: Cell::new(0),
         })
     }
 
@@ -137,6 +145,7 @@ impl ProcessGroup {
         tensor: &mut Tensor,
         call: impl Fn(*mut c_void, *mut torch_sys::C_tensor, *mut c_char) -> i32,
     ) -> Result<()> {
+        self.enter(what)?;
         let through_host = self.backend == Backend::Gloo && tensor.device() != Device::Cpu;
         let copied = through_host || !tensor.is_contiguous();
         let mut work = if copied {
@@ -173,6 +182,7 @@ impl ProcessGroup {
 
     /// Returns once every rank has called it.
     pub fn barrier(&self) -> Result<()> {
+        self.enter("barrier")?;
         let mut error = vec![0 as c_char; ERROR_CAPACITY];
         // SAFETY: live group; `error` has the capacity passed.
         let status =
@@ -183,11 +193,16 @@ impl ProcessGroup {
         Ok(())
     }
 
-    /// Records in the job's store that this rank has reached `mark` (e.g. a step), so
-    /// that a rank whose collective fails can name the ranks that fell behind.
-    pub fn mark_progress(&self, mark: u64) -> Result<()> {
+    /// Notes the training step this rank is on, for the messages of failed collectives.
+    pub fn mark_progress(&self, step: u64) {
+        self.step.set(step);
+    }
+
+    /// Publishes "collective N of step S" before a collective.
+    fn enter(&self, what: &str) -> Result<()> {
+        self.collectives.set(self.collectives.get() + 1);
         let key = CString::new(format!("avatargen/progress/{}", self.rank))?;
-        let value = CString::new(mark.to_string())?;
+        let value = CString::new(format!("{} {}", self.collectives.get(), self.step.get()))?;
         let mut error = vec![0 as c_char; ERROR_CAPACITY];
         // SAFETY: live group; the strings outlive the call.
         let status = unsafe {
@@ -200,13 +215,13 @@ impl ProcessGroup {
             )
         };
         if status != 0 {
-            bail!("{}", self.failure("progress mark", &message_of(&error)));
+            bail!("{}", self.failure(what, &message_of(&error)));
         }
         Ok(())
     }
 
-    /// The last mark `rank` recorded, if the store can still be read.
-    fn progress_of(&self, rank: usize) -> Option<u64> {
+    /// The (collective, step) `rank` last published, if the store still answers.
+    fn progress_of(&self, rank: usize) -> Option<(u64, u64)> {
         let key = CString::new(format!("avatargen/progress/{rank}")).ok()?;
         let mut value = vec![0 as c_char; 64];
         let mut error = vec![0 as c_char; ERROR_CAPACITY];
@@ -221,34 +236,38 @@ impl ProcessGroup {
                 ERROR_CAPACITY,
             )
         };
-        (found == 1).then(|| message_of(&value).parse().ok()).flatten()
+        if found != 1 {
+            return None;
+        }
+        let text = message_of(&value);
+        let (collective, step) = text.split_once(' ')?;
+        Some((collective.parse().ok()?, step.parse().ok()?))
     }
 
     /// The sentence for a failed collective: this rank, the operation, c10d's reason,
-    /// and the ranks whose progress marks are behind this one's (those that died or
-    /// hang), when the store (served by rank 0) still answers.
+    /// and the ranks that never entered this collective (those that died or hang), as
+    /// far as the job's store (served by rank 0) still answers.
     fn failure(&self, what: &str, reason: &str) -> String {
+        let own = self.collectives.get();
         let mut text = format!(
-            "rank {} of {}: {what} failed (collective timeout {} s): {reason}",
+            "rank {} of {}: {what} (collective {own}, step {}) failed within the {} s collective timeout: {reason}",
             self.rank,
             self.world_size,
+            self.step.get(),
             self.timeout.as_secs()
         );
-        if let Some(own) = self.progress_of(self.rank) {
-            let behind: Vec<String> = (0..self.world_size)
-                .filter(|&r| r != self.rank)
-                .filter_map(|r| match self.progress_of(r) {
-                    Some(p) if p >= own => None,
-                    Some(p) => Some(format!("rank {r} (last at step {p})")),
-                    None => Some(format!("rank {r} (no progress recorded)")),
-                })
-                .collect();
-            if !behind.is_empty() {
-                text.push_str(&format!(
-                    "; behind this rank's step {own}: {}",
-                    behind.join(", ")
-                ));
-            }
+        let behind: Vec<String> = (0..self.world_size)
+            .filter(|&r| r != self.rank)
+            .filter_map(|r| match self.progress_of(r) {
+                Some((c, _)) if c >= own => None,
+                Some((c, step)) => Some(format!(
+                    "rank {r} (stopped before it, at collective {c}, step {step})"
+                )),
+                None => Some(format!("rank {r} (its progress cannot be read)")),
+            })
+            .collect();
+        if !behind.is_empty() {
+            text.push_str(&format!("; not there: {}", behind.join(", ")));
         }
         text
     }
