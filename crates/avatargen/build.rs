@@ -51,7 +51,9 @@ fn main() {
                 // One harmless warning from c10's CUDAEvent.h under GCC.
                 .flag_if_supported("-Wno-interference-size");
             for folder in folders {
-                build.flag("-idirafter").flag(folder.to_str().expect("UTF-8 path"));
+                build
+                    .flag("-idirafter")
+                    .flag(folder.to_str().expect("UTF-8 path"));
             }
             println!("cargo:rustc-link-lib=dylib=c10_cuda");
             println!("cargo:rustc-env=AVATARGEN_NCCL_BUILD=compiled in");
@@ -83,7 +85,12 @@ fn nccl_includes(lib_dir: &Path) -> Result<Vec<PathBuf>, String> {
         folders.extend(std::env::split_paths(&extra));
     }
     folders.retain(|f| f.is_dir());
-    for header in ["nccl.h", "cuda_runtime_api.h", "crt/host_config.h", "nv/target"] {
+    for header in [
+        "nccl.h",
+        "cuda_runtime_api.h",
+        "crt/host_config.h",
+        "nv/target",
+    ] {
         if !folders.iter().any(|f| f.join(header).exists()) {
             return Err(format!(
                 "no {header} in the torch wheel's nvidia packages or AVATARGEN_CUDA_INCLUDE"

@@ -86,11 +86,9 @@ pub fn batch_random(
 ) -> Tensor {
     match current(rows) {
         None => draw(&[&[rows], rest].concat(), distribution, options),
-        Some(s) => draw(&[&[s.global], rest].concat(), distribution, options).narrow(
-            0,
-            s.offset,
-            rows,
-        ),
+        Some(s) => {
+            draw(&[&[s.global], rest].concat(), distribution, options).narrow(0, s.offset, rows)
+        }
     }
 }
 
@@ -118,8 +116,13 @@ mod tests {
         for rank in 0..3 {
             tch::manual_seed(11);
             let shard = BatchShard::of_rank(rank, 3, 6);
-            let part = with_shard(Some(shard), || batch_random(2, &[3, 2], Draw::Normal, options));
-            assert!(part.equal(&whole.narrow(0, 2 * rank as i64, 2)), "rank {rank}");
+            let part = with_shard(Some(shard), || {
+                batch_random(2, &[3, 2], Draw::Normal, options)
+            });
+            assert!(
+                part.equal(&whole.narrow(0, 2 * rank as i64, 2)),
+                "rank {rank}"
+            );
             // The stream goes on where the whole batch's left it.
             assert!(Tensor::rand([4], options).equal(&after_whole));
         }

@@ -1140,9 +1140,14 @@ fn bench_scaling(workers: usize) -> Result<()> {
         let text = std::fs::read_to_string(&report)
             .with_context(|| format!("rank 0 left no report at {}", report.display()))?;
         let _ = std::fs::remove_file(&report);
-        rows.push(serde_json::from_str::<apps::bench::training::ScalingRow>(&text)?);
+        rows.push(serde_json::from_str::<apps::bench::training::ScalingRow>(
+            &text,
+        )?);
     }
-    println!("data-parallel training, batch {} per rank:", rows[0].batch_per_rank);
+    println!(
+        "data-parallel training, batch {} per rank:",
+        rows[0].batch_per_rank
+    );
     print!("{}", apps::bench::training::scaling_table(&rows));
     Ok(())
 }

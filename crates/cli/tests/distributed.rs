@@ -249,7 +249,12 @@ fn rank_of(pid: u32) -> Option<String> {
 /// Starts a long two-rank job, waits until it trains, then sends rank 1 `signal`; returns
 /// the job's exit status and stderr (bounded waits, so that a broken launcher fails the
 /// test instead of hanging it), rank 1's process id and the workers' ids.
-fn signal_rank_one(f: &Fixture, name: &str, signal: &str, timeout: &str) -> (std::process::ExitStatus, String, u32, Vec<u32>) {
+fn signal_rank_one(
+    f: &Fixture,
+    name: &str,
+    signal: &str,
+    timeout: &str,
+) -> (std::process::ExitStatus, String, u32, Vec<u32>) {
     let out = f.root.join(name);
     let mut job = avatargen(&[
         "train".into(),
@@ -319,7 +324,9 @@ fn a_killed_worker_stops_the_job_naming_its_rank() {
     let (status, stderr, victim, _) = signal_rank_one(&f, "killed", "-KILL", "60");
     assert!(!status.success(), "the job succeeded: {stderr}");
     assert!(
-        stderr.contains(&format!("rank 1 of 2 (process {victim}) was killed by signal 9")),
+        stderr.contains(&format!(
+            "rank 1 of 2 (process {victim}) was killed by signal 9"
+        )),
         "{stderr}"
     );
 }

@@ -12,9 +12,9 @@
 //! moves the EMA. A loss that is not finite stops the step before any update.
 
 use super::ema;
-use crate::batch_shard::{batch_random, Draw};
 use super::losses;
 use super::trainer::{Discriminators, Trainer};
+use crate::batch_shard::{batch_random, Draw};
 use crate::config::LossConfig;
 use crate::discriminator::{
     crop_resize, dual_input, face_crop_size, head_joints, project, Discriminator,

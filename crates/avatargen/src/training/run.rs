@@ -4,8 +4,8 @@
 //! loader's seeded stream at its step, so it sees the very batches the continuous run
 //! would.
 
-use super::snapshot::{write_snapshot, SnapshotInputs};
 use super::distributed::{Backend, DataParallel, ProcessGroup, Rendezvous};
+use super::snapshot::{write_snapshot, SnapshotInputs};
 use super::trainer::Trainer;
 use crate::config::Config;
 use crate::data::background::border_colour;
@@ -370,8 +370,11 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         (Some(spec), true) => Some(SnapshotEvaluator::new(spec, &trainer, &dataset)?),
         _ => None,
     };
-    if let (Some(e), Some(log), 0) = (evaluator.as_mut(), metrics_file.as_mut(), trainer.images_seen)
-    {
+    if let (Some(e), Some(log), 0) = (
+        evaluator.as_mut(),
+        metrics_file.as_mut(),
+        trainer.images_seen,
+    ) {
         // The untrained generator's figures: where every curve starts.
         let line = e.evaluate(&trainer, &dataset)?;
         evaluating.set(evaluating.get() + std::time::Duration::from_secs_f64(line.seconds));

@@ -2,9 +2,9 @@
 //! optimisers and the counters, saved into one checkpoint and resumed exactly.
 
 use super::adam::Adam;
+use super::checkpoint::{self, named_variables, GENERATOR_PREFIX, TRAINING_GENERATOR_PREFIX};
 use super::distributed::data_parallel::named_moments;
 use super::distributed::DataParallel;
-use super::checkpoint::{self, named_variables, GENERATOR_PREFIX, TRAINING_GENERATOR_PREFIX};
 use crate::config::Config;
 use crate::discriminator::{Discriminator, DiscriminatorConfig};
 use crate::model::{BodyContext, Generator};

@@ -4,8 +4,8 @@
 
 use super::ffi;
 use anyhow::{bail, Result};
-use std::ffi::{c_char, c_void, CStr, CString};
 use std::cell::Cell;
+use std::ffi::{c_char, c_void, CStr, CString};
 use std::time::Duration;
 use tch::{Device, Tensor};
 
@@ -96,7 +96,10 @@ impl ProcessGroup {
     /// the timeout passes.
     pub fn new(backend: Backend, at: &Rendezvous) -> Result<Self> {
         if backend == Backend::Nccl && !nccl_available() {
-            bail!("NCCL was asked for but this build has none: {}", nccl_build());
+            bail!(
+                "NCCL was asked for but this build has none: {}",
+                nccl_build()
+            );
         }
         let name = CString::new(backend.name())?;
         let master = CString::new(at.master_addr.as_str())?;

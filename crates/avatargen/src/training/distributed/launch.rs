@@ -34,7 +34,10 @@ fn parse_count(name: &str, text: &str) -> Result<usize> {
 /// This process's place from `variables` (the environment): None when `WORLD_SIZE` is
 /// not set (a process alone); otherwise every variable must be there and consistent,
 /// and the error names the one that is not.
-pub fn from_variables(variables: &HashMap<String, String>, timeout: Duration) -> Result<Option<Launch>> {
+pub fn from_variables(
+    variables: &HashMap<String, String>,
+    timeout: Duration,
+) -> Result<Option<Launch>> {
     let Some(world) = variables.get("WORLD_SIZE") else {
         return Ok(None);
     };
@@ -104,7 +107,8 @@ pub fn spawn_local_workers(workers: usize, arguments: &[OsString]) -> Result<()>
         (1..=1024).contains(&workers),
         "--nproc {workers} is outside 1..=1024"
     );
-    let program = std::env::current_exe().context("cannot find this program to start its workers")?;
+    let program =
+        std::env::current_exe().context("cannot find this program to start its workers")?;
     let port = free_port()?;
     // torchrun's rule: one intra-op thread per worker unless the user chose.
     let threads = std::env::var_os("OMP_NUM_THREADS").is_none().then(|| {
@@ -164,7 +168,10 @@ pub fn spawn_local_workers(workers: usize, arguments: &[OsString]) -> Result<()>
             let named: Vec<String> = failed
                 .iter()
                 .map(|(_, rank, pid, status)| {
-                    format!("rank {rank} of {workers} (process {pid}) {}", describe(*status))
+                    format!(
+                        "rank {rank} of {workers} (process {pid}) {}",
+                        describe(*status)
+                    )
                 })
                 .collect();
             bail!(
@@ -212,7 +219,13 @@ mod tests {
         let launch = from_variables(&variables(&good), t).unwrap().unwrap();
         let r = &launch.rendezvous;
         assert_eq!(
-            (r.rank, r.world_size, launch.local_rank, r.master_addr.as_str(), r.master_port),
+            (
+                r.rank,
+                r.world_size,
+                launch.local_rank,
+                r.master_addr.as_str(),
+                r.master_port
+            ),
             (3, 4, 1, "node0", 29500)
         );
         let cases: [(&str, &str, &str); 5] = [
