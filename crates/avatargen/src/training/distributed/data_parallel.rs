@@ -80,7 +80,7 @@ impl DataParallel {
                 for t in part {
                     let n = t.numel() as i64;
                     let values = flat.narrow(0, offset, n).view(t.size().as_slice());
-                    let _ = t.shallow_clone().copy_(&values);
+                    t.shallow_clone().copy_(&values);
                     offset += n;
                 }
             });
