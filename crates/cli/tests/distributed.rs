@@ -351,3 +351,93 @@ fn step_rows_if_any(run: &Path) -> usize {
         .map(|t| t.lines().filter(|l| l.contains("\"step\"")).count())
         .unwrap_or(0)
 }
+
+/// Runs `args` with the extra environment `variables`; the command must fail cleanly (a
+/// non-zero exit, no panic) with a message holding every one of `names`.
+fn expect_clean_failure(case: &str, args: &[&str], variables: &[(&str, &str)], names: &[&str]) {
+    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    let mut command = avatargen(&args);
+    command.envs(variables.iter().copied());
+    let out = command.output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{case}: accepted ({stderr})");
+    assert!(
+        !matches!(out.status.code(), Some(101) | Some(134) | None) && !stderr.contains("panicked"),
+        "{case}: crashed: {stderr}"
+    );
+    for name in names {
+        assert!(stderr.contains(name), "{case}: does not name {name:?}: {stderr}");
+    }
+}
+
+#[test]
+fn bad_launch_input_is_one_clear_error_naming_the_flag_or_variable() {
+    let f = fixture();
+    let out = f.root.join("bad");
+    let (data, out, config) = (
+        f.data.to_str().unwrap(),
+        out.to_str().unwrap(),
+        f.config.to_str().unwrap(),
+    );
+    let train = ["train", "--data", data, "--out", out, "--kimg", "1", "--config", config];
+    let with = |extra: &[&'static str]| -> Vec<&str> {
+        train.iter().copied().chain(extra.iter().copied()).collect()
+    };
+    let torchrun = [
+        ("WORLD_SIZE", "2"),
+        ("RANK", "0"),
+        ("MASTER_ADDR", "127.0.0.1"),
+        ("MASTER_PORT", "1"),
+    ];
+    expect_clean_failure(
+        "indivisible batch",
+        &with(&["--nproc", "2", "--batch", "3"]),
+        &[],
+        &["--batch 3", "2 ranks"],
+    );
+    expect_clean_failure("no workers", &with(&["--nproc", "0"]), &[], &["--nproc 0"]);
+    expect_clean_failure(
+        "zero timeout",
+        &with(&["--collective-timeout", "0"]),
+        &[],
+        &["--collective-timeout 0"],
+    );
+    expect_clean_failure(
+        "--nproc under torchrun",
+        &with(&["--nproc", "2"]),
+        &torchrun,
+        &["--nproc", "WORLD_SIZE"],
+    );
+    expect_clean_failure(
+        "rank beyond the world",
+        &with(&[]),
+        &[("WORLD_SIZE", "2"), ("RANK", "2"), ("MASTER_ADDR", "x"), ("MASTER_PORT", "1")],
+        &["RANK=2", "WORLD_SIZE=2"],
+    );
+    expect_clean_failure(
+        "indivisible batch under torchrun",
+        &with(&["--batch", "5"]),
+        &torchrun,
+        &["--batch 5", "2 ranks"],
+    );
+    // Rank 0 of two, alone: the rendezvous gives up after the timeout instead of
+    // waiting for ever, naming where it waited.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+        .to_string();
+    let port: &'static str = Box::leak(port.into_boxed_str());
+    expect_clean_failure(
+        "a rank that never comes",
+        &with(&["--collective-timeout", "2"]),
+        &[
+            ("WORLD_SIZE", "2"),
+            ("RANK", "0"),
+            ("MASTER_ADDR", "127.0.0.1"),
+            ("MASTER_PORT", port),
+        ],
+        &["rank 0: cannot join the gloo process group of 2 ranks", "within 2 s"],
+    );
+}
