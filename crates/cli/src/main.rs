@@ -1161,14 +1161,14 @@ fn bench_rank(
     launch: avatargen::training::distributed::Launch,
     report: Option<PathBuf>,
 ) -> Result<()> {
-    use avatargen::training::distributed::{Backend, DataParallel, ProcessGroup};
+    use avatargen::training::distributed::{DataParallel, ProcessGroup};
     let device = rank_device(launch.local_rank);
     let mut config = Config::named(config)?;
     config.generator.geometry_backend = geometry;
     let at = &launch.rendezvous;
     let data_parallel = if at.world_size > 1 {
         Some(DataParallel {
-            group: ProcessGroup::new(Backend::for_device(device), at)?,
+            group: ProcessGroup::new(device, at)?,
         })
     } else {
         None

@@ -366,7 +366,10 @@ fn expect_clean_failure(case: &str, args: &[&str], variables: &[(&str, &str)], n
         "{case}: crashed: {stderr}"
     );
     for name in names {
-        assert!(stderr.contains(name), "{case}: does not name {name:?}: {stderr}");
+        assert!(
+            stderr.contains(name),
+            "{case}: does not name {name:?}: {stderr}"
+        );
     }
 }
 
@@ -379,7 +382,9 @@ fn bad_launch_input_is_one_clear_error_naming_the_flag_or_variable() {
         out.to_str().unwrap(),
         f.config.to_str().unwrap(),
     );
-    let train = ["train", "--data", data, "--out", out, "--kimg", "1", "--config", config];
+    let train = [
+        "train", "--data", data, "--out", out, "--kimg", "1", "--config", config,
+    ];
     let with = |extra: &[&'static str]| -> Vec<&str> {
         train.iter().copied().chain(extra.iter().copied()).collect()
     };
@@ -411,7 +416,12 @@ fn bad_launch_input_is_one_clear_error_naming_the_flag_or_variable() {
     expect_clean_failure(
         "rank beyond the world",
         &with(&[]),
-        &[("WORLD_SIZE", "2"), ("RANK", "2"), ("MASTER_ADDR", "x"), ("MASTER_PORT", "1")],
+        &[
+            ("WORLD_SIZE", "2"),
+            ("RANK", "2"),
+            ("MASTER_ADDR", "x"),
+            ("MASTER_PORT", "1"),
+        ],
         &["RANK=2", "WORLD_SIZE=2"],
     );
     expect_clean_failure(
@@ -438,6 +448,9 @@ fn bad_launch_input_is_one_clear_error_naming_the_flag_or_variable() {
             ("MASTER_ADDR", "127.0.0.1"),
             ("MASTER_PORT", port),
         ],
-        &["rank 0: cannot join the gloo process group of 2 ranks", "within 2 s"],
+        &[
+            "rank 0: cannot join the gloo process group of 2 ranks",
+            "within 2 s",
+        ],
     );
 }

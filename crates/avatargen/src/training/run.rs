@@ -4,7 +4,7 @@
 //! loader's seeded stream at its step, so it sees the very batches the continuous run
 //! would.
 
-use super::distributed::{Backend, DataParallel, ProcessGroup, Rendezvous};
+use super::distributed::{DataParallel, ProcessGroup, Rendezvous};
 use super::snapshot::{write_snapshot, SnapshotInputs};
 use super::trainer::Trainer;
 use crate::config::Config;
@@ -297,7 +297,7 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
     };
     check_global_batch(trainer.config.train.batch_size, world_size)?;
     if let Some(w) = world {
-        let group = ProcessGroup::new(Backend::for_device(options.device), w)?;
+        let group = ProcessGroup::new(options.device, w)?;
         trainer.join(DataParallel { group })?;
     }
     // The geometry backend is the machine's choice, not saved with the run.

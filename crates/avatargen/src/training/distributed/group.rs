@@ -66,6 +66,8 @@ pub struct ProcessGroup {
     pub rank: usize,
     pub world_size: usize,
     pub backend: Backend,
+    /// The device whose tensors the backend reduces (a CUDA device for NCCL).
+    pub device: Device,
     pub timeout: Duration,
     /// Collectives this rank has entered, and the training step it is on: published in
     /// the job's store before each collective, so that when one fails the ranks that
@@ -92,9 +94,15 @@ fn message_of(buffer: &[c_char]) -> String {
 }
 
 impl ProcessGroup {
-    /// Joins the group: every rank blocks here until all `world_size` have arrived or
-    /// the timeout passes.
-    pub fn new(backend: Backend, at: &Rendezvous) -> Result<Self> {
+    /// Joins the group of ranks training on `device` (NCCL for CUDA devices when built
+    /// in, Gloo otherwise): every rank blocks here until all `world_size` have arrived
+    /// or the timeout passes.
+    pub fn new(device: Device, at: &Rendezvous) -> Result<Self> {
+        Self::with_backend(Backend::for_device(device), device, at)
+    }
+
+    /// [`ProcessGroup::new`] with the backend chosen by the caller.
+    pub fn with_backend(backend: Backend, device: Device, at: &Rendezvous) -> Result<Self> {
         if backend == Backend::Nccl && !nccl_available() {
             bail!(
                 "NCCL was asked for but this build has none: {}",
@@ -134,14 +142,16 @@ impl ProcessGroup {
             rank: at.rank,
             world_size: at.world_size,
             backend,
+            device,
             timeout: at.timeout,
             collectives: Cell::new(0),
             step: Cell::new(0),
         })
     }
 
-    /// Runs a collective on `tensor` in place, through the host when Gloo meets a CUDA
-    /// tensor (Gloo's CUDA paths are not relied on).
+    /// Runs a collective on `tensor` in place: through the host when Gloo meets a CUDA
+    /// tensor (Gloo's CUDA paths are not relied on), through the GPU when NCCL meets a
+    /// host one (the small scalars and counts of a step).
     fn collective(
         &self,
         what: &str,
@@ -149,10 +159,13 @@ impl ProcessGroup {
         call: impl Fn(*mut c_void, *mut torch_sys::C_tensor, *mut c_char) -> i32,
     ) -> Result<()> {
         self.enter(what)?;
-        let through_host = self.backend == Backend::Gloo && tensor.device() != Device::Cpu;
-        let copied = through_host || !tensor.is_contiguous();
+        let home = match self.backend {
+            Backend::Gloo => Device::Cpu,
+            Backend::Nccl => self.device,
+        };
+        let copied = tensor.device() != home || !tensor.is_contiguous();
         let mut work = if copied {
-            tensor.to_device(Device::Cpu).contiguous()
+            tensor.to_device(home).contiguous()
         } else {
             tensor.shallow_clone()
         };
