@@ -454,3 +454,50 @@ fn bad_launch_input_is_one_clear_error_naming_the_flag_or_variable() {
         ],
     );
 }
+
+#[test]
+fn workers_end_with_their_launcher() {
+    let f = fixture();
+    // A launcher stopped from outside (a scheduler, `timeout`) takes its ranks along.
+    let out = f.root.join("orphans");
+    let mut job = avatargen(&[
+        "train".into(),
+        "--data".into(),
+        f.data.to_str().unwrap().into(),
+        "--out".into(),
+        out.to_str().unwrap().into(),
+        "--kimg".into(),
+        "10".into(),
+        "--config".into(),
+        f.config.to_str().unwrap().into(),
+        "--nproc".into(),
+        "2".into(),
+    ])
+    .stderr(Stdio::null())
+    .stdout(Stdio::null())
+    .spawn()
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(600);
+    while step_rows_if_any(&out) == 0 {
+        assert!(Instant::now() < deadline, "the job never trained");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let workers = children_of(job.id());
+    assert_eq!(workers.len(), 2);
+    job.kill().unwrap();
+    job.wait().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let alive = |pid: &u32| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .is_ok_and(|stat| !stat.contains(") Z "))
+    };
+    while workers.iter().any(alive) {
+        if Instant::now() > deadline {
+            for pid in &workers {
+                let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+            }
+            panic!("workers {workers:?} outlived their launcher");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}

@@ -129,6 +129,7 @@ pub fn spawn_local_workers(workers: usize, arguments: &[OsString]) -> Result<()>
         if let Some(t) = &threads {
             command.env("OMP_NUM_THREADS", t);
         }
+        end_with_launcher(&mut command);
         match command.spawn() {
             Ok(child) => children.push(Some(child)),
             Err(e) => {
@@ -182,6 +183,27 @@ pub fn spawn_local_workers(workers: usize, arguments: &[OsString]) -> Result<()>
         std::thread::sleep(Duration::from_millis(50));
     }
     Ok(())
+}
+
+/// Makes the worker end when the launcher does (killed by a scheduler, `timeout` or a
+/// user), so that no rank trains on as an orphan.
+fn end_with_launcher(command: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    let launcher = std::process::id() as libc::pid_t;
+    // SAFETY: the closure runs in the child between fork and exec and calls only
+    // async-signal-safe functions (prctl, getppid, _exit).
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher may have ended before the request took hold.
+            if libc::getppid() != launcher {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
 }
 
 /// Kills and reaps every worker still running.
