@@ -123,6 +123,9 @@ pub struct GeneratorConfig {
     pub sdf_residual: bool,
     /// Initial α of σ = sigmoid(−d/α)/α, metres (learnable).
     pub alpha_init: f64,
+    /// Whether α is trained; off, it stays at `alpha_init`. Absent in older configs: on.
+    #[serde(default = "default_true")]
+    pub alpha_learnable: bool,
     /// Ray near/far come from the posed body's box grown by this margin, metres.
     pub ray_box_margin: f32,
     /// Samples farther than this outside the body skip the networks and count as empty.
@@ -342,6 +345,7 @@ impl Config {
                 body_sdf_guidance: BodySdfGuidance::Observation,
                 sdf_residual: true,
                 alpha_init: 0.005,
+                alpha_learnable: true,
                 ray_box_margin: 0.15,
                 cull_margin: 0.1,
                 cull_empty_samples: true,
@@ -425,6 +429,12 @@ impl Config {
         g.bf16_superres = false;
         let t = &mut c.train;
         t.batch_size = 8;
+        // A quarter of the paper's rates. At the paper's, FD-VGG16 climbs from 3 kimg and
+        // stays high to 10 kimg (8.9 at the end of a 45-minute run from scratch); at a
+        // quarter it falls to 4 kimg and holds there (6.0 at the end), the seeds as varied
+        // and the body as whole (issue 17; docs/evaluation.md, "Learning rates").
+        t.lr_generator = 6.25e-4;
+        t.lr_discriminator = 5e-4;
         t.ema_kimg = 0.5;
         t.growth_kimg = 0.0;
         t.disc_channel_base = 4096;
@@ -443,10 +453,39 @@ impl Config {
         c
     }
 
-    /// `tiny`, `paper`, or a JSON file holding a whole config.
+    /// `tiny` shrunk to the smallest model that still has every part (32² images, a 16²
+    /// neural render of 12 samples per ray, batch 4): what the tests train, a step in
+    /// well under a second on one core. Learns nothing worth looking at.
+    pub fn micro() -> Self {
+        let mut c = Config::tiny();
+        c.name = "micro".into();
+        let g = &mut c.generator;
+        g.triplane_resolution = 32;
+        g.triplane_channels = 8;
+        g.channel_base = 1024;
+        g.channel_max = 64;
+        g.neural_resolution = 16;
+        g.neural_resolution_final = 16;
+        g.image_resolution = 32;
+        g.samples_per_ray = 12;
+        g.superres_channels = [32, 16];
+        g.feature_channels = 8;
+        g.decoder_hidden = 16;
+        g.z_dim = 32;
+        g.w_dim = 32;
+        g.deformation_hidden = 16;
+        let t = &mut c.train;
+        t.batch_size = 4;
+        t.disc_channel_base = 512;
+        t.disc_channel_max = 32;
+        c
+    }
+
+    /// `tiny`, `micro`, `paper`, or a JSON file holding a whole config.
     pub fn named(name: &str) -> anyhow::Result<Self> {
         match name {
             "tiny" => Ok(Config::tiny()),
+            "micro" => Ok(Config::micro()),
             "paper" => Ok(Config::paper()),
             path => Config::load(Path::new(path)),
         }

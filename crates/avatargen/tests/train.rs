@@ -12,25 +12,7 @@ use tch::Device;
 static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn micro_config() -> Config {
-    let mut c = Config::tiny();
-    let g = &mut c.generator;
-    g.triplane_resolution = 32;
-    g.triplane_channels = 8;
-    g.channel_base = 1024;
-    g.channel_max = 64;
-    g.neural_resolution = 16;
-    g.neural_resolution_final = 16;
-    g.image_resolution = 32;
-    g.samples_per_ray = 12;
-    g.superres_channels = [32, 16];
-    g.feature_channels = 8;
-    g.decoder_hidden = 16;
-    g.z_dim = 32;
-    g.w_dim = 32;
-    g.deformation_hidden = 16;
-    c.train.batch_size = 4;
-    c.train.disc_channel_base = 512;
-    c.train.disc_channel_max = 32;
+    let mut c = Config::micro();
     c.train.snapshot_kimg = 1000.0;
     c.train.face_discriminator = true;
     c.loss.r1_interval = 4;
@@ -130,6 +112,29 @@ fn twenty_steps_stay_finite_and_the_discriminator_learns() {
     assert!(late < early, "discriminator loss {early} → {late}");
     assert!(out.join("checkpoint.safetensors").is_file());
     assert!(out.join("snapshot_latest.png").is_file());
+}
+
+#[test]
+fn alpha_trains_unless_it_is_fixed() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let alphas = |learnable: bool| {
+        let out = dir.path().join(format!("run_{learnable}"));
+        let mut options = micro_run(&data, &out, 3, false);
+        options.config.generator.alpha_learnable = learnable;
+        run(&options).unwrap();
+        read_metrics(&out)
+            .iter()
+            .map(|m| m["alpha"].as_f64().unwrap())
+            .collect::<Vec<_>>()
+    };
+    let init = Config::micro().generator.alpha_init;
+    // The logged α is the one the step rendered with, in float32.
+    let fixed = alphas(false);
+    assert!(fixed.iter().all(|a| (a - init).abs() < 1e-9), "{fixed:?}");
+    let trained = alphas(true);
+    assert!((trained[2] - init).abs() > 1e-7, "{trained:?}");
 }
 
 #[test]

@@ -111,8 +111,8 @@ struct TrainArgs {
     /// Run folder: checkpoint.safetensors, metrics.jsonl, snapshot PNGs.
     #[arg(long)]
     out: PathBuf,
-    /// `tiny` (the default), `paper` or a config JSON. With --resume the run's own config
-    /// is used; naming a different one is an error.
+    /// `tiny` (the default), `micro` (for trying the pipeline), `paper` or a config JSON.
+    /// With --resume the run's own config is used; naming a different one is an error.
     #[arg(long)]
     config: Option<String>,
     /// Thousands of real images to train on.
@@ -263,7 +263,7 @@ struct EvalArgs {
     /// Untrained weights of --config instead of a checkpoint.
     #[arg(long, conflicts_with_all = ["checkpoint", "real", "fake"])]
     random_init: bool,
-    /// `tiny`, `paper` or a config JSON (with --random-init).
+    /// `tiny`, `micro`, `paper` or a config JSON (with --random-init).
     #[arg(long, default_value = "tiny")]
     config: String,
     /// The dataset whose labels condition the generator and whose images are the reals.
@@ -442,7 +442,7 @@ struct ModelSource {
     /// Untrained weights of --config instead of a checkpoint (for trying the pipeline).
     #[arg(long)]
     random_init: bool,
-    /// `tiny`, `paper` or a config JSON (with --random-init).
+    /// `tiny`, `micro`, `paper` or a config JSON (with --random-init).
     #[arg(long, default_value = "tiny")]
     config: String,
     /// Where the body geometry of each sample is computed: `engine` (k-d tree and BVH

@@ -21,25 +21,8 @@ const BATCH: usize = 4;
 const STEPS: usize = 4;
 
 fn micro_config() -> Config {
-    let mut c = Config::tiny();
-    let g = &mut c.generator;
-    g.triplane_resolution = 32;
-    g.triplane_channels = 8;
-    g.channel_base = 1024;
-    g.channel_max = 64;
-    g.neural_resolution = 16;
-    g.neural_resolution_final = 16;
-    g.image_resolution = 32;
-    g.samples_per_ray = 12;
-    g.superres_channels = [32, 16];
-    g.feature_channels = 8;
-    g.decoder_hidden = 16;
-    g.z_dim = 32;
-    g.w_dim = 32;
-    g.deformation_hidden = 16;
+    let mut c = Config::micro();
     c.train.batch_size = BATCH;
-    c.train.disc_channel_base = 512;
-    c.train.disc_channel_max = 32;
     c.train.snapshot_kimg = 1000.0;
     c.train.face_discriminator = true;
     c.train.mbstd_group = 1;

@@ -16,25 +16,7 @@ use std::process::{Child, Command, Stdio};
 /// The tiny config shrunk to train a step in a second or two on one core, with a
 /// snapshot (and so a checkpoint) after every step of four images.
 fn micro_config() -> Config {
-    let mut c = Config::tiny();
-    let g = &mut c.generator;
-    g.triplane_resolution = 32;
-    g.triplane_channels = 8;
-    g.channel_base = 1024;
-    g.channel_max = 64;
-    g.neural_resolution = 16;
-    g.neural_resolution_final = 16;
-    g.image_resolution = 32;
-    g.samples_per_ray = 12;
-    g.superres_channels = [32, 16];
-    g.feature_channels = 8;
-    g.decoder_hidden = 16;
-    g.z_dim = 32;
-    g.w_dim = 32;
-    g.deformation_hidden = 16;
-    c.train.batch_size = 4;
-    c.train.disc_channel_base = 512;
-    c.train.disc_channel_max = 32;
+    let mut c = Config::micro();
     c.train.snapshot_kimg = 0.004;
     c
 }

@@ -45,7 +45,14 @@ impl NeuralField {
                 .then(|| ResidualDeformation::new(&vs / "deformation", g, body_dim)),
             sdf: SdfDecoder::new(&vs / "sdf", g),
             colour: ColourDecoder::new(&vs / "colour", g),
-            log_alpha: vs.var("log_alpha", &[1], nn::Init::Const(g.alpha_init.ln())),
+            log_alpha: if g.alpha_learnable {
+                vs.var("log_alpha", &[1], nn::Init::Const(g.alpha_init.ln()))
+            } else {
+                // A buffer: saved and averaged like w_avg, never updated by Adam.
+                let mut fixed = vs.zeros_no_train("log_alpha", &[1]);
+                let _ = tch::no_grad(|| fixed.fill_(g.alpha_init.ln()));
+                fixed
+            },
             cfg: g.clone(),
             prior_space: cfg.loss.prior_space,
         }

@@ -122,6 +122,12 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
     })?;
     let mut config = Config::tiny();
     config.generator.image_resolution = options.resolution;
+    // The paper's rates: the demo's few minutes (about 1.5 kimg) end before they start to
+    // hurt, and in that time they learn faster than `tiny`'s quarter (FD-VGG16 7.6
+    // against 10.1 at 1 kimg; issue 17, docs/evaluation.md "Learning rates").
+    let paper = Config::paper().train;
+    config.train.lr_generator = paper.lr_generator;
+    config.train.lr_discriminator = paper.lr_discriminator;
     let dataset = Dataset::open(&data, &OpenOptions::default())?;
     let untrained = Trainer::new(&config, options.seed, device)?;
     let before = evaluate(&untrained.ema, &untrained.context, &dataset, 8, device)?;
