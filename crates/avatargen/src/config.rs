@@ -431,8 +431,9 @@ impl Config {
         t.batch_size = 8;
         // A quarter of the paper's rates. At the paper's, FD-VGG16 climbs from 3 kimg and
         // stays high to 10 kimg (8.9 at the end of a 45-minute run from scratch); at a
-        // quarter it falls to 4 kimg and holds there (6.0 at the end), the seeds as varied
-        // and the body as whole (issue 17; docs/evaluation.md, "Learning rates").
+        // quarter it falls to 4 kimg and holds there (6.0 at the end; past 45 minutes it
+        // climbs slowly, 6.8 at 12 kimg), the seeds as varied and the body as whole (issue
+        // 17; docs/evaluation.md, "Learning rates").
         t.lr_generator = 6.25e-4;
         t.lr_discriminator = 5e-4;
         t.ema_kimg = 0.5;
