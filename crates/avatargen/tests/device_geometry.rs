@@ -10,7 +10,8 @@ use avatargen::apps::cameras::portrait_camera;
 use avatargen::config::Config;
 use avatargen::model::canonical_mapping::NearestVertices;
 use avatargen::model::device_geometry::{
-    distance_chunk_rows, nearest_vertices, DeviceBody, GeometryBackend, GridSpec, Skinning,
+    distance_chunk_rows, nearest_vertices, DeviceBody, GeometryBackend, GridSpec, SdfGrid,
+    Skinning,
 };
 use avatargen::model::{BodyContext, GenerateOptions, LoadedGenerator, PosedBodies};
 use avatargen_body::tensors::{tensor_to_points, tensor_to_vec_f32};
@@ -182,6 +183,48 @@ fn grid_body_sdf_and_signs_match_the_engine_in_several_poses() {
         assert!(a.max < 10e-3, "{name}: max error {}", a.max);
         assert!(a.signs > 0.99, "{name}: signs agree {}", a.signs);
         assert!(a.signs_beyond_2mm > 0.999, "{name}: {}", a.signs_beyond_2mm);
+    }
+}
+
+#[test]
+fn grid_nodes_from_tensor_operations_equal_the_engines_in_several_poses() {
+    // The grid the device backend builds (point-triangle distances and column winding
+    // numbers in tensor operations) against the same grid's nodes from the engine's BVH
+    // (closest point, hybrid sign): equal up to float rounding within the band, and of
+    // the same sign everywhere but on the surface itself.
+    let context = context();
+    let spec = GridSpec::for_cull_margin(0.1);
+    for name in ["walk", "squat"] {
+        let bodies = posed(&context, name);
+        let vertices = bodies.output.vertices.get(0);
+        let started = std::time::Instant::now();
+        let ours = SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[0], 0.15, &spec)
+            .unwrap();
+        let seconds = started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
+        let engine = SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu)
+            .unwrap();
+        let engine_seconds = started.elapsed().as_secs_f64();
+        assert_eq!(ours.dims(), engine.dims());
+        let (a, b) = (tensor_to_vec_f32(ours.values()), tensor_to_vec_f32(engine.values()));
+        let (mut worst, mut flipped, mut inside) = (0f32, 0usize, 0usize);
+        for (x, y) in a.iter().zip(&b) {
+            if (*x < 0.0) != (*y < 0.0) {
+                assert!(y.abs() < 1e-4 && x.abs() < 1e-4, "{name}: sign of {x} against {y}");
+                flipped += 1;
+            } else {
+                worst = worst.max((x - y).abs());
+            }
+            inside += (*y < 0.0) as usize;
+        }
+        eprintln!(
+            "{name}: {} nodes ({} inside) in {seconds:.2} s (engine {engine_seconds:.2} s); largest |difference| {:.2e} m, {flipped} signs differ on the surface",
+            a.len(),
+            inside,
+            worst
+        );
+        assert!(worst < 2e-5, "{name}: nodes differ by {worst}");
+        assert!(inside > a.len() / 50, "{name}: {inside} nodes inside");
     }
 }
 

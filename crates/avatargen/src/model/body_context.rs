@@ -44,6 +44,9 @@ pub struct BodyContext {
     pub max_edge_length: f32,
     /// BVH of the canonical body (prior in canonical space, canonical meshes).
     pub canonical_bvh: Bvh,
+    /// The model's triangles, (F, 3) int64 on its device (the device geometry backend
+    /// builds each posed body's SDF grid from them).
+    pub faces: Tensor,
     pool: SpatialPool,
 }
 
@@ -62,7 +65,9 @@ impl BodyContext {
             .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
             .map(|(a, b)| vec3::norm(vec3::sub(rest[a as usize], rest[b as usize])))
             .fold(0.0f32, f32::max);
+        let faces = faces_tensor(&model.faces, model.device());
         Ok(BodyContext {
+            faces,
             model,
             canonical,
             topology,
@@ -81,11 +86,17 @@ impl BodyContext {
         let model = self.model.to(device, Kind::Float);
         let canonical = CanonicalBody::new(&model);
         BodyContext {
+            faces: self.faces.to_device(device),
             model,
             canonical,
             ..self
         }
     }
+}
+
+fn faces_tensor(faces: &[[u32; 3]], device: Device) -> Tensor {
+    let flat: Vec<i64> = faces.iter().flatten().map(|&i| i64::from(i)).collect();
+    Tensor::from_slice(&flat).view([-1, 3]).to_device(device)
 }
 
 /// One batch of posed bodies.
@@ -98,6 +109,8 @@ pub struct PosedBodies {
     pub bvhs: Vec<Bvh>,
     /// Axis-aligned bounds of each posed body.
     pub bounds: Vec<(Vec3, Vec3)>,
+    /// The context's triangles (F, 3) (a handle, not a copy).
+    pub faces: Tensor,
     /// The posed meshes the BVHs were built from, kept for the pool.
     meshes: Vec<TriMesh>,
     pool: SpatialPool,
@@ -185,6 +198,7 @@ impl PosedBodies {
             trees,
             bvhs,
             bounds,
+            faces: context.faces.shallow_clone(),
             meshes,
             pool: context.pool.clone(),
         })

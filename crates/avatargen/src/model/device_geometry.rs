@@ -9,8 +9,9 @@
 //!   chunks of samples so that one chunk's (rows, V, 3) differences hold at most
 //!   [`DISTANCE_CHUNK_ELEMENTS`] floats, then the k smallest. Same k and the same radius
 //!   rule as the k-d tree (a vertex counts when d² ≤ r²), so the look-up is exact.
-//! - d_o: a regular grid over the posed body's box, its nodes' signed distances from the
-//!   engine once per body (truncated at ±`band`, as the mesh extraction does), sampled
+//! - d_o: a regular grid over the posed body's box, its nodes' signed distances computed
+//!   once per body in tensor operations (`grid_distances.rs`; the engine's BVH gives the
+//!   reference, [`SdfGrid::build`]), truncated at ±`band` as the mesh extraction does, sampled
 //!   trilinearly with gathers. Trilinear sampling has a gradient in x everywhere, and,
 //!   written with gathers rather than `grid_sample`, a second one (the eikonal loss
 //!   differentiates ∇ₓd again; `triplane.rs` says why). Outside the grid the distance to
@@ -19,6 +20,7 @@
 use super::body_context::PosedBodies;
 use super::body_sdf::ClosestSurface;
 use super::canonical_mapping::NearestVertices;
+use super::grid_distances::{grid_signed_distances, GridFrame};
 use anyhow::{bail, Context, Result};
 use avatargen_geometry::bvh::{Bvh, SignedDistanceOptions};
 use avatargen_geometry::vec3::Vec3;
@@ -278,15 +280,8 @@ pub struct SdfGrid {
 }
 
 impl SdfGrid {
-    /// The grid over `bounds` grown by `margin` (and one node), with node values from
-    /// the engine's `bvh` of the same body.
-    pub fn build(
-        bvh: &Bvh,
-        bounds: (Vec3, Vec3),
-        margin: f32,
-        spec: &GridSpec,
-        device: Device,
-    ) -> Result<SdfGrid> {
+    /// The frame of the grid over `bounds` grown by `margin` and one node.
+    pub fn frame(bounds: (Vec3, Vec3), margin: f32, spec: &GridSpec) -> Result<GridFrame> {
         if !(spec.spacing.is_finite() && spec.spacing > 0.0 && spec.band > 0.0) {
             bail!("signed-distance grid needs spacing and band > 0, got {spec:?}");
         }
@@ -302,11 +297,29 @@ impl SdfGrid {
             .map(|s| (s / spec.spacing).ceil() as i64 + 1)
             .collect();
         let dims = [dims[0].max(2), dims[1].max(2), dims[2].max(2)];
-        let nodes_count = dims[0] * dims[1] * dims[2];
-        if nodes_count > MAX_GRID_NODES {
+        let frame = GridFrame {
+            lo,
+            dims,
+            spacing: spec.spacing,
+        };
+        if frame.nodes() > MAX_GRID_NODES {
             bail!("signed-distance grid of {dims:?} nodes over {bounds:?} is too large");
         }
-        let nodes = grid_nodes(lo, dims, spec.spacing);
+        Ok(frame)
+    }
+
+    /// The grid over `bounds` grown by `margin` (and one node), with node values from
+    /// the engine's `bvh` of the same body: the reference [`SdfGrid::from_mesh`] is
+    /// measured against.
+    pub fn build(
+        bvh: &Bvh,
+        bounds: (Vec3, Vec3),
+        margin: f32,
+        spec: &GridSpec,
+        device: Device,
+    ) -> Result<SdfGrid> {
+        let frame = SdfGrid::frame(bounds, margin, spec)?;
+        let nodes = grid_nodes(frame.lo, frame.dims, spec.spacing);
         let options = SignedDistanceOptions {
             max_distance: Some(spec.band),
             ..SignedDistanceOptions::default()
@@ -314,14 +327,43 @@ impl SdfGrid {
         let values = bvh
             .signed_distances(&nodes, &options)
             .context("signed distances at the grid's nodes")?;
-        let hi: Vec3 = std::array::from_fn(|a| lo[a] + (dims[a] - 1) as f32 * spec.spacing);
-        Ok(SdfGrid {
-            values: Tensor::from_slice(&values).to_device(device),
-            lo: Tensor::from_slice(&lo).to_device(device),
+        Ok(SdfGrid::with_values(
+            Tensor::from_slice(&values).to_device(device),
+            &frame,
+        ))
+    }
+
+    /// The same grid with node values computed in tensor operations where `vertices`
+    /// (V, 3) are, from the closed mesh they make with `faces` (F, 3)
+    /// ([`grid_signed_distances`]): no engine, no copy to the CPU and back.
+    pub fn from_mesh(
+        vertices: &Tensor,
+        faces: &Tensor,
+        bounds: (Vec3, Vec3),
+        margin: f32,
+        spec: &GridSpec,
+    ) -> Result<SdfGrid> {
+        let frame = SdfGrid::frame(bounds, margin, spec)?;
+        let values = grid_signed_distances(vertices, faces, &frame, spec.band)?;
+        Ok(SdfGrid::with_values(values, &frame))
+    }
+
+    fn with_values(values: Tensor, frame: &GridFrame) -> SdfGrid {
+        let device = values.device();
+        let hi: Vec3 =
+            std::array::from_fn(|a| frame.lo[a] + (frame.dims[a] - 1) as f32 * frame.spacing);
+        SdfGrid {
+            values,
+            lo: Tensor::from_slice(&frame.lo).to_device(device),
             hi: Tensor::from_slice(&hi).to_device(device),
-            dims,
-            spacing: spec.spacing,
-        })
+            dims: frame.dims,
+            spacing: frame.spacing,
+        }
+    }
+
+    /// The node values (N,), x fastest, then y, then z.
+    pub fn values(&self) -> &Tensor {
+        &self.values
     }
 
     /// Nodes along x, y, z.
@@ -437,15 +479,19 @@ impl DeviceBody {
         if b >= bodies.batch_size() {
             bail!("body {b} of a batch of {}", bodies.batch_size());
         }
-        let grid = SdfGrid::build(&bodies.bvhs[b], bodies.bounds[b], margin, spec, device)?;
-        Ok(DeviceBody {
-            vertices: bodies
-                .output
-                .vertices
-                .get(b as i64)
-                .detach()
-                .to_device(device),
-            grid,
-        })
+        let vertices = bodies
+            .output
+            .vertices
+            .get(b as i64)
+            .detach()
+            .to_device(device);
+        // On the CPU the engine's BVH computes the nodes several times faster than the
+        // tensor brute force; on a GPU the brute force runs where the tensors are.
+        let grid = if device.is_cuda() {
+            SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[b], margin, spec)?
+        } else {
+            SdfGrid::build(&bodies.bvhs[b], bodies.bounds[b], margin, spec, device)?
+        };
+        Ok(DeviceBody { vertices, grid })
     }
 }

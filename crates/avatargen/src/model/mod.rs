@@ -18,6 +18,7 @@ pub mod decoders;
 pub mod deformation;
 pub mod device_geometry;
 pub mod generator;
+pub mod grid_distances;
 pub mod input;
 pub mod loaded;
 pub mod neural_field;
