@@ -10,8 +10,7 @@ use avatargen::apps::cameras::portrait_camera;
 use avatargen::config::Config;
 use avatargen::model::canonical_mapping::NearestVertices;
 use avatargen::model::device_geometry::{
-    distance_chunk_rows, nearest_vertices, DeviceBody, GeometryBackend, GridSpec, SdfGrid,
-    Skinning,
+    distance_chunk_rows, nearest_vertices, DeviceBody, GeometryBackend, GridSpec, SdfGrid, Skinning,
 };
 use avatargen::model::{BodyContext, GenerateOptions, LoadedGenerator, PosedBodies};
 use avatargen_body::tensors::{tensor_to_points, tensor_to_vec_f32};
@@ -198,19 +197,25 @@ fn grid_nodes_from_tensor_operations_equal_the_engines_in_several_poses() {
         let bodies = posed(&context, name);
         let vertices = bodies.output.vertices.get(0);
         let started = std::time::Instant::now();
-        let ours = SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[0], 0.15, &spec)
-            .unwrap();
+        let ours =
+            SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[0], 0.15, &spec).unwrap();
         let seconds = started.elapsed().as_secs_f64();
         let started = std::time::Instant::now();
-        let engine = SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu)
-            .unwrap();
+        let engine =
+            SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu).unwrap();
         let engine_seconds = started.elapsed().as_secs_f64();
         assert_eq!(ours.dims(), engine.dims());
-        let (a, b) = (tensor_to_vec_f32(ours.values()), tensor_to_vec_f32(engine.values()));
+        let (a, b) = (
+            tensor_to_vec_f32(ours.values()),
+            tensor_to_vec_f32(engine.values()),
+        );
         let (mut worst, mut flipped, mut inside) = (0f32, 0usize, 0usize);
         for (x, y) in a.iter().zip(&b) {
             if (*x < 0.0) != (*y < 0.0) {
-                assert!(y.abs() < 1e-4 && x.abs() < 1e-4, "{name}: sign of {x} against {y}");
+                assert!(
+                    y.abs() < 1e-4 && x.abs() < 1e-4,
+                    "{name}: sign of {x} against {y}"
+                );
                 flipped += 1;
             } else {
                 worst = worst.max((x - y).abs());
@@ -349,4 +354,58 @@ fn generator_renders_with_either_backend_agree() {
         depth_mean < 1e-3 && depth_max < 0.02,
         "depth {depth_mean} {depth_max}"
     );
+}
+
+#[test]
+#[ignore]
+fn diagnose_grid() {
+    use avatargen::model::grid_distances::{
+        column_winding_numbers, unsigned_distances_in_band, GridFrame,
+    };
+    let context = context();
+    let spec = GridSpec {
+        spacing: 0.03,
+        band: 0.06,
+    };
+    let bodies = posed(&context, "walk");
+    let vertices = bodies.output.vertices.get(0);
+    let frame: GridFrame = SdfGrid::frame(bodies.bounds[0], 0.15, &spec).unwrap();
+    eprintln!("frame {frame:?} faces {:?}", bodies.faces.size());
+    let t = std::time::Instant::now();
+    let u = unsigned_distances_in_band(&vertices, &bodies.faces, &frame, spec.band);
+    eprintln!("unsigned {:.2} s", t.elapsed().as_secs_f64());
+    let t = std::time::Instant::now();
+    let w = column_winding_numbers(&vertices, &bodies.faces, &frame);
+    eprintln!("winding {:.2} s", t.elapsed().as_secs_f64());
+    let engine =
+        SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu).unwrap();
+    let e = tensor_to_vec_f32(engine.values());
+    let w = tensor_to_vec_f32(&w);
+    let u = tensor_to_vec_f32(&u);
+    let [nx, ny, _] = frame.dims;
+    let mut bad = 0;
+    for i in 0..e.len() {
+        let inside = w[i] >= 0.5;
+        if inside != (e[i] < 0.0) && e[i].abs() > 1e-4 {
+            bad += 1;
+            if bad < 30 {
+                let i = i as i64;
+                eprintln!(
+                    "node ({}, {}, {}) w {} engine {} unsigned {}",
+                    i % nx,
+                    (i / nx) % ny,
+                    i / (nx * ny),
+                    w[i as usize],
+                    e[i as usize],
+                    u[i as usize]
+                );
+            }
+        }
+    }
+    let hist: std::collections::BTreeMap<i32, usize> =
+        w.iter().fold(Default::default(), |mut m, &x| {
+            *m.entry(x as i32).or_default() += 1;
+            m
+        });
+    eprintln!("{bad} wrong of {}; winding histogram {hist:?}", e.len());
 }

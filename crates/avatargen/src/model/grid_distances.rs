@@ -106,7 +106,14 @@ fn triangle_node_boxes(
 fn box_offsets(size: [i64; 3], device: tch::Device) -> Tensor {
     let axis = |n: i64| Tensor::arange(n, (Kind::Int64, device));
     let grids = Tensor::meshgrid_indexing(&[axis(size[2]), axis(size[1]), axis(size[0])], "ij");
-    Tensor::stack(&[grids[2].flatten(0, -1), grids[1].flatten(0, -1), grids[0].flatten(0, -1)], 1)
+    Tensor::stack(
+        &[
+            grids[2].flatten(0, -1),
+            grids[1].flatten(0, -1),
+            grids[0].flatten(0, -1),
+        ],
+        1,
+    )
 }
 
 fn largest_extent(extent: &Tensor) -> [i64; 3] {
@@ -124,7 +131,9 @@ pub fn unsigned_distances_in_band(
     band: f32,
 ) -> Tensor {
     let device = vertices.device();
-    let corners = vertices.index_select(0, &faces.flatten(0, -1)).view([-1, 3, 3]);
+    let corners = vertices
+        .index_select(0, &faces.flatten(0, -1))
+        .view([-1, 3, 3]);
     let (low, extent) = triangle_node_boxes(&corners, frame, f64::from(band), false);
     let size = largest_extent(&extent);
     let offsets = box_offsets(size, device);
@@ -168,13 +177,7 @@ pub fn unsigned_distances_in_band(
 /// Side of the column point (x, y) of each pair against edge u→v of its triangle, from
 /// the edge's endpoints in index order (exactly negated for the reversed edge): > 0 when
 /// the point is left of u→v seen from +z.
-fn edge_side(
-    xy: &Tensor,
-    corners_xy: &Tensor,
-    indices: &Tensor,
-    u: i64,
-    v: i64,
-) -> Tensor {
+fn edge_side(xy: &Tensor, corners_xy: &Tensor, indices: &Tensor, u: i64, v: i64) -> Tensor {
     let (iu, iv) = (indices.select(1, u), indices.select(1, v));
     let forward = iu.lt_tensor(&iv).unsqueeze(-1);
     let (pu, pv) = (corners_xy.select(1, u), corners_xy.select(1, v));
@@ -192,7 +195,9 @@ fn edge_side(
 /// sign of the triangle's normal's z.
 pub fn column_winding_numbers(vertices: &Tensor, faces: &Tensor, frame: &GridFrame) -> Tensor {
     let device = vertices.device();
-    let corners = vertices.index_select(0, &faces.flatten(0, -1)).view([-1, 3, 3]);
+    let corners = vertices
+        .index_select(0, &faces.flatten(0, -1))
+        .view([-1, 3, 3]);
     let (low, extent) = triangle_node_boxes(&corners, frame, 0.0, true);
     let size = largest_extent(&extent);
     let low = low.narrow(1, 0, 2);
@@ -264,10 +269,16 @@ pub fn grid_signed_distances(
     band: f32,
 ) -> Result<Tensor> {
     if vertices.dim() != 2 || vertices.size()[1] != 3 {
-        bail!("grid distances: vertices must be (V, 3), got {:?}", vertices.size());
+        bail!(
+            "grid distances: vertices must be (V, 3), got {:?}",
+            vertices.size()
+        );
     }
     if faces.dim() != 2 || faces.size()[1] != 3 || faces.size()[0] == 0 {
-        bail!("grid distances: faces must be (F, 3) with F > 0, got {:?}", faces.size());
+        bail!(
+            "grid distances: faces must be (F, 3) with F > 0, got {:?}",
+            faces.size()
+        );
     }
     if !(band.is_finite() && band > 0.0) {
         bail!("grid distances: band must be positive, got {band}");
@@ -299,7 +310,9 @@ mod tests {
             for j in 0..=steps - i {
                 let (u, v) = (i as f32 / steps as f32, j as f32 / steps as f32);
                 let w = 1.0 - u - v;
-                let q: Vec<f32> = (0..3).map(|a| u * t[0][a] + v * t[1][a] + w * t[2][a]).collect();
+                let q: Vec<f32> = (0..3)
+                    .map(|a| u * t[0][a] + v * t[1][a] + w * t[2][a])
+                    .collect();
                 let d = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f32>().sqrt();
                 best = best.min(d);
             }
@@ -323,8 +336,13 @@ mod tests {
         let p = tensor(&points.map(|(p, _)| p));
         let n = points.len() as i64;
         let corner = |k: usize| tensor(&[tri[k]]).expand([n, 3], false);
-        let d = Vec::<f32>::try_from(point_triangle_distances(&p, &corner(0), &corner(1), &corner(2)))
-            .unwrap();
+        let d = Vec::<f32>::try_from(point_triangle_distances(
+            &p,
+            &corner(0),
+            &corner(1),
+            &corner(2),
+        ))
+        .unwrap();
         for ((_, want), got) in points.iter().zip(d) {
             assert!((got - want).abs() < 1e-6, "{got} against {want}");
         }
@@ -358,7 +376,11 @@ mod tests {
             let sampled = sampled_distance([q[i * 3], q[i * 3 + 1], q[i * 3 + 2]], t, steps);
             // Exact is never above the sampled bound, and at most a sample spacing below.
             assert!(d[i] <= sampled + 1e-5, "{i}: {} above {sampled}", d[i]);
-            assert!(d[i] >= sampled - longest / steps as f32 - 1e-5, "{i}: {} far below {sampled}", d[i]);
+            assert!(
+                d[i] >= sampled - longest / steps as f32 - 1e-5,
+                "{i}: {} far below {sampled}",
+                d[i]
+            );
         }
     }
 
@@ -424,7 +446,8 @@ mod tests {
         let (vertices, faces, boxes) = two_overlapping_boxes();
         let frame = frame();
         let w = Vec::<f32>::try_from(column_winding_numbers(&vertices, &faces, &frame)).unwrap();
-        let inside = |p: [f32; 3], lo: [f32; 3], hi: [f32; 3]| (0..3).all(|a| lo[a] < p[a] && p[a] < hi[a]);
+        let inside =
+            |p: [f32; 3], lo: [f32; 3], hi: [f32; 3]| (0..3).all(|a| lo[a] < p[a] && p[a] < hi[a]);
         for (i, &got) in w.iter().enumerate() {
             let p = node(&frame, i as i64);
             let want = inside(p, boxes[0], boxes[1]) as i32 + inside(p, boxes[2], boxes[3]) as i32;
@@ -438,8 +461,9 @@ mod tests {
         let (vertices, faces, boxes) = two_overlapping_boxes();
         let frame = frame();
         let band = 0.12;
-        let d = Vec::<f32>::try_from(grid_signed_distances(&vertices, &faces, &frame, band).unwrap())
-            .unwrap();
+        let d =
+            Vec::<f32>::try_from(grid_signed_distances(&vertices, &faces, &frame, band).unwrap())
+                .unwrap();
         // Signed distance to a box; the union's is the smaller of the two outside, and
         // inside either box it is minus the distance to the union's boundary, which for
         // these boxes is the larger depth of the two where both contain the point (their
@@ -452,7 +476,10 @@ mod tests {
         let mut checked = 0;
         for (i, &got) in d.iter().enumerate() {
             let p = node(&frame, i as i64);
-            let (da, db) = (box_sdf(p, boxes[0], boxes[1]), box_sdf(p, boxes[2], boxes[3]));
+            let (da, db) = (
+                box_sdf(p, boxes[0], boxes[1]),
+                box_sdf(p, boxes[2], boxes[3]),
+            );
             if da < 0.0 && db < 0.0 {
                 // Inside both: the mesh's surface there includes the buried faces, so its
                 // distance is the nearer of the two boxes' boundaries.
