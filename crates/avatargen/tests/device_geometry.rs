@@ -185,50 +185,78 @@ fn grid_body_sdf_and_signs_match_the_engine_in_several_poses() {
     }
 }
 
+/// How far from the surface (engine's |d|) a node's sign may differ from the engine's:
+/// the column count is the exact winding number at a point shifted by microns, the
+/// engine's sign the same winding number's, so only nodes on the surface may differ.
+const NODE_SIGN_TOLERANCE: f32 = 1e-4;
+
 #[test]
-fn grid_nodes_from_tensor_operations_equal_the_engines_in_several_poses() {
-    // The grid the device backend builds (point-triangle distances and column winding
-    // numbers in tensor operations) against the same grid's nodes from the engine's BVH
-    // (closest point, hybrid sign): equal up to float rounding within the band, and of
-    // the same sign everywhere but on the surface itself.
+fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
+    // The grid the device backend builds (exact point-triangle distances near the
+    // surface, jump flooding beyond, column winding numbers) against the same grid's
+    // nodes from the engine's BVH (closest point, hybrid sign).
     let context = context();
     let spec = GridSpec::for_cull_margin(0.1);
-    for name in ["walk", "squat"] {
+    let reach = spec.spacing * 3f32.sqrt();
+    for name in POSES {
         let bodies = posed(&context, name);
         let vertices = bodies.output.vertices.get(0);
-        let started = std::time::Instant::now();
         let ours =
             SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[0], 0.15, &spec).unwrap();
-        let seconds = started.elapsed().as_secs_f64();
-        let started = std::time::Instant::now();
         let engine =
             SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu).unwrap();
-        let engine_seconds = started.elapsed().as_secs_f64();
         assert_eq!(ours.dims(), engine.dims());
         let (a, b) = (
             tensor_to_vec_f32(ours.values()),
             tensor_to_vec_f32(engine.values()),
         );
-        let (mut worst, mut flipped, mut inside) = (0f32, 0usize, 0usize);
+        let (mut near_worst, mut near) = (0f32, 0usize);
+        let mut band_errors = Vec::new();
+        let (mut flipped, mut flipped_farthest, mut inside) = (0usize, 0f32, 0usize);
         for (x, y) in a.iter().zip(&b) {
-            if (*x < 0.0) != (*y < 0.0) {
+            let (mx, my) = (x.abs(), y.abs());
+            if my <= reach {
+                near_worst = near_worst.max((mx - my).abs());
+                near += 1;
+            } else if my < spec.band {
+                // Flooded: an upper bound of the engine's exact distance.
                 assert!(
-                    y.abs() < 1e-4 && x.abs() < 1e-4,
-                    "{name}: sign of {x} against {y}"
+                    mx >= my - 2e-5,
+                    "{name}: flooded {mx} below the engine's {my}"
                 );
+                band_errors.push(mx - my);
+            }
+            if (*x < 0.0) != (*y < 0.0) {
                 flipped += 1;
-            } else {
-                worst = worst.max((x - y).abs());
+                flipped_farthest = flipped_farthest.max(my);
             }
             inside += (*y < 0.0) as usize;
         }
+        band_errors.sort_by(f32::total_cmp);
+        let count = band_errors.len();
+        let mean = band_errors.iter().map(|&e| f64::from(e)).sum::<f64>() / count as f64;
+        let p99 = band_errors[count * 99 / 100];
+        let worst = band_errors[count - 1];
+        let above_mm = band_errors.iter().filter(|&&e| e > 1e-3).count();
         eprintln!(
-            "{name}: {} nodes ({} inside) in {seconds:.2} s (engine {engine_seconds:.2} s); largest |difference| {:.2e} m, {flipped} signs differ on the surface",
+            "{name}: {} nodes ({inside} inside); {near} within a cell diagonal: largest |difference| {near_worst:.1e} m; {count} farther in the band: excess mean {:.3} mm, 99th percentile {:.3} mm, max {:.3} mm, {above_mm} above 1 mm; {flipped} signs differ, the farthest {flipped_farthest:.1e} m from the surface",
             a.len(),
-            inside,
-            worst
+            mean * 1e3,
+            p99 * 1e3,
+            worst * 1e3,
         );
-        assert!(worst < 2e-5, "{name}: nodes differ by {worst}");
+        assert!(
+            near_worst < 2e-5,
+            "{name}: near nodes differ by {near_worst}"
+        );
+        assert!(
+            mean < 0.05e-3 && p99 < 1e-3 && worst < 5e-3,
+            "{name}: flooding error"
+        );
+        assert!(
+            flipped_farthest <= NODE_SIGN_TOLERANCE,
+            "{name}: {flipped} signs differ, one {flipped_farthest} m from the surface"
+        );
         assert!(inside > a.len() / 50, "{name}: {inside} nodes inside");
     }
 }
@@ -354,58 +382,4 @@ fn generator_renders_with_either_backend_agree() {
         depth_mean < 1e-3 && depth_max < 0.02,
         "depth {depth_mean} {depth_max}"
     );
-}
-
-#[test]
-#[ignore]
-fn diagnose_grid() {
-    use avatargen::model::grid_distances::{
-        column_winding_numbers, unsigned_distances_in_band, GridFrame,
-    };
-    let context = context();
-    let spec = GridSpec {
-        spacing: 0.03,
-        band: 0.06,
-    };
-    let bodies = posed(&context, "walk");
-    let vertices = bodies.output.vertices.get(0);
-    let frame: GridFrame = SdfGrid::frame(bodies.bounds[0], 0.15, &spec).unwrap();
-    eprintln!("frame {frame:?} faces {:?}", bodies.faces.size());
-    let t = std::time::Instant::now();
-    let u = unsigned_distances_in_band(&vertices, &bodies.faces, &frame, spec.band);
-    eprintln!("unsigned {:.2} s", t.elapsed().as_secs_f64());
-    let t = std::time::Instant::now();
-    let w = column_winding_numbers(&vertices, &bodies.faces, &frame);
-    eprintln!("winding {:.2} s", t.elapsed().as_secs_f64());
-    let engine =
-        SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu).unwrap();
-    let e = tensor_to_vec_f32(engine.values());
-    let w = tensor_to_vec_f32(&w);
-    let u = tensor_to_vec_f32(&u);
-    let [nx, ny, _] = frame.dims;
-    let mut bad = 0;
-    for i in 0..e.len() {
-        let inside = w[i] >= 0.5;
-        if inside != (e[i] < 0.0) && e[i].abs() > 1e-4 {
-            bad += 1;
-            if bad < 30 {
-                let i = i as i64;
-                eprintln!(
-                    "node ({}, {}, {}) w {} engine {} unsigned {}",
-                    i % nx,
-                    (i / nx) % ny,
-                    i / (nx * ny),
-                    w[i as usize],
-                    e[i as usize],
-                    u[i as usize]
-                );
-            }
-        }
-    }
-    let hist: std::collections::BTreeMap<i32, usize> =
-        w.iter().fold(Default::default(), |mut m, &x| {
-            *m.entry(x as i32).or_default() += 1;
-            m
-        });
-    eprintln!("{bad} wrong of {}; winding histogram {hist:?}", e.len());
 }
