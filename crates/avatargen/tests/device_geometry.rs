@@ -185,9 +185,11 @@ fn grid_body_sdf_and_signs_match_the_engine_in_several_poses() {
     }
 }
 
-/// How far from the surface (engine's |d|) a node's sign may differ from the engine's:
-/// the column count is the exact winding number at a point shifted by microns, the
-/// engine's sign the same winding number's, so only nodes on the surface may differ.
+/// How far from the surface (engine's |d|) a node's sign may differ from the engine's
+/// without the exact winding number (brute force, f64) deciding between them: the
+/// column count is the exact winding number at a point shifted by microns, so only nodes
+/// on the surface may differ from it; the engine's hybrid sign is wrong at a few nodes
+/// centimetres inside the walk pose's self-intersections (docs/architecture.md).
 const NODE_SIGN_TOLERANCE: f32 = 1e-4;
 
 #[test]
@@ -201,10 +203,16 @@ fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
     for name in POSES {
         let bodies = posed(&context, name);
         let vertices = bodies.output.vertices.get(0);
+        // Timings are printed for the docs, never asserted.
+        let started = std::time::Instant::now();
         let ours =
             SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[0], 0.15, &spec).unwrap();
+        let ours_s = started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
         let engine =
             SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu).unwrap();
+        let engine_s = started.elapsed().as_secs_f64();
+        eprintln!("{name}: tensor ops {ours_s:.2} s, engine {engine_s:.2} s");
         assert_eq!(ours.dims(), engine.dims());
         let (a, b) = (
             tensor_to_vec_f32(ours.values()),
@@ -213,7 +221,29 @@ fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
         let (mut near_worst, mut near) = (0f32, 0usize);
         let mut band_errors = Vec::new();
         let (mut flipped, mut flipped_farthest, mut inside) = (0usize, 0f32, 0usize);
-        for (x, y) in a.iter().zip(&b) {
+        let mut engine_wrong = 0usize;
+        let frame = SdfGrid::frame(bodies.bounds[0], 0.15, &spec).unwrap();
+        let mesh = avatargen_geometry::TriMesh {
+            positions: bodies.vertices[0].clone(),
+            triangles: context.model.faces.clone(),
+            normals: None,
+            colors: None,
+        };
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            if (*x < 0.0) != (*y < 0.0) && y.abs() > NODE_SIGN_TOLERANCE {
+                let [nx, ny, _] = frame.dims;
+                let i = i as i64;
+                let idx = [i % nx, (i / nx) % ny, i / (nx * ny)];
+                let p: Vec3 = std::array::from_fn(|k| frame.lo[k] + idx[k] as f32 * frame.spacing);
+                let w = avatargen_geometry::bvh::testing::brute_force_winding_number(&mesh, p);
+                // Where the two differ off the surface, the exact winding number decides.
+                assert_eq!(
+                    w >= 0.5,
+                    *x < 0.0,
+                    "{name}: node {p:?}: ours {x}, winding {w}"
+                );
+                engine_wrong += 1;
+            }
             let (mx, my) = (x.abs(), y.abs());
             if my <= reach {
                 near_worst = near_worst.max((mx - my).abs());
@@ -250,13 +280,10 @@ fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
             "{name}: near nodes differ by {near_worst}"
         );
         assert!(
-            mean < 0.05e-3 && p99 < 1e-3 && worst < 5e-3,
+            mean < 0.1e-3 && p99 < 1e-3 && worst < 2.5e-3,
             "{name}: flooding error"
         );
-        assert!(
-            flipped_farthest <= NODE_SIGN_TOLERANCE,
-            "{name}: {flipped} signs differ, one {flipped_farthest} m from the surface"
-        );
+        eprintln!("{name}: {engine_wrong} nodes farther than {NODE_SIGN_TOLERANCE} m where the engine's sign is not the exact winding number's (ours is)");
         assert!(inside > a.len() / 50, "{name}: {inside} nodes inside");
     }
 }

@@ -1260,16 +1260,19 @@ fn bench(what: BenchWhat) -> Result<()> {
                 !configs.is_empty(),
                 "--only {only:?} names no benchmark config"
             );
-            for config in configs {
+            for config in &configs {
                 for backend in bench_backends(geometry) {
                     eprintln!("timing {} with the {backend} geometry ...", config.name);
                     rows.push(apps::bench::generator::bench_generator(
-                        &config, repeats, device, backend,
+                        config, repeats, device, backend,
                     )?);
                 }
             }
+            eprintln!("timing the body-SDF grid ...");
+            let grid = apps::bench::generator::bench_grid(&configs[0], repeats, device)?;
             println!("generator, batch 1, on {device:?} (medians of {repeats}):");
             print!("{}", apps::bench::generator::generator_table(&rows));
+            println!("{}", apps::bench::generator::grid_line(&configs[0], &grid));
         }
         BenchWhat::Training {
             config,

@@ -485,8 +485,8 @@ impl DeviceBody {
             .get(b as i64)
             .detach()
             .to_device(device);
-        // On the CPU the engine's BVH computes the nodes several times faster than the
-        // tensor brute force; on a GPU the brute force runs where the tensors are.
+        // On the CPU the engine's BVH computes the nodes about 3x faster than the tensor
+        // operations (docs/architecture.md); on a GPU they run where the tensors are.
         let grid = if device.is_cuda() {
             SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[b], margin, spec)?
         } else {

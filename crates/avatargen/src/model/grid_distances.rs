@@ -888,7 +888,7 @@ mod tests {
         let out_of_range = &faces + 100;
         assert!(grid_signed_distances(&vertices, &out_of_range, &frame, 0.1).is_err());
         assert!(grid_signed_distances(&vertices, &(&faces - 1), &frame, 0.1).is_err());
-        let mut broken = vertices.copy();
+        let broken = vertices.copy();
         let _ = broken.get(3).get(1).fill_(f64::NAN);
         assert!(grid_signed_distances(&broken, &faces, &frame, 0.1).is_err());
         assert!(grid_signed_distances(&vertices.view([-1]), &faces, &frame, 0.1).is_err());

@@ -231,3 +231,58 @@ pub fn generator_table(rows: &[GeneratorBench]) -> String {
     }
     out
 }
+
+/// Per-body build time of the device backend's body-SDF grid (the renderer's spec),
+/// its nodes from the engine's BVH against tensor operations.
+#[derive(Debug, Clone, Copy)]
+pub struct GridBench {
+    pub nodes: i64,
+    pub engine: Duration,
+    pub tensor_ops: Duration,
+}
+
+/// Times `repeats` builds of the walk pose's grid each way on `device` (the engine's
+/// nodes are computed on the CPU and copied there), reporting medians.
+pub fn bench_grid(config: &Config, repeats: usize, device: Device) -> Result<GridBench> {
+    use crate::model::device_geometry::{GridSpec, SdfGrid};
+    use crate::model::BodyContext;
+    let model = avatargen_body::BodyModel::load_named(&config.body_model)?;
+    let context = BodyContext::new(model)?.to_device(device);
+    let vector = Tensor::from_slice(&asset_pose("walk")?.to_vector())
+        .view([1, -1])
+        .to_device(device);
+    let bodies = PosedBodies::new(&context, &vector)?;
+    let spec = GridSpec::for_cull_margin(config.generator.cull_margin);
+    let margin = config.generator.ray_box_margin;
+    let vertices = bodies.output.vertices.get(0).detach();
+    let (mut engine, mut tensor_ops, mut nodes) = (Vec::new(), Vec::new(), 0);
+    for _ in 0..repeats.max(1) + 1 {
+        let started = Instant::now();
+        let grid = SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], margin, &spec, device)?;
+        let _ = grid.values().sum(Kind::Float).double_value(&[]);
+        engine.push(started.elapsed());
+        let started = Instant::now();
+        let grid = SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[0], margin, &spec)?;
+        let _ = grid.values().sum(Kind::Float).double_value(&[]);
+        tensor_ops.push(started.elapsed());
+        nodes = grid.values().size()[0];
+    }
+    engine.remove(0);
+    tensor_ops.remove(0);
+    Ok(GridBench {
+        nodes,
+        engine: median(engine),
+        tensor_ops: median(tensor_ops),
+    })
+}
+
+/// The grid timings as one line under the generator table.
+pub fn grid_line(config: &Config, grid: &GridBench) -> String {
+    format!(
+        "body-SDF grid per body ({}, walk, {} nodes at 1 cm): engine nodes {:.2} s, tensor ops {:.2} s",
+        config.name,
+        grid.nodes,
+        grid.engine.as_secs_f64(),
+        grid.tensor_ops.as_secs_f64()
+    )
+}
