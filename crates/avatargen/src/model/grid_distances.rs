@@ -293,9 +293,9 @@ pub fn jump_flood(closest: &Tensor, frame: &GridFrame, steps: &[i64]) -> Tensor 
     let distances = |p: &Tensor, at: [i64; 3]| {
         let size = p.size();
         let mut sum: Option<Tensor> = None;
-        for a in 0..3 {
+        for (a, axis) in axes.iter().enumerate() {
             let dim = 2 - a as i64;
-            let c = axes[a].narrow(dim, at[dim as usize], size[dim as usize]);
+            let c = axis.narrow(dim, at[dim as usize], size[dim as usize]);
             let term = (p.select(3, a as i64) - c).square();
             sum = Some(match sum {
                 None => term,
@@ -330,8 +330,8 @@ pub fn jump_flood(closest: &Tensor, frame: &GridFrame, steps: &[i64]) -> Tensor 
                 let better = d.lt_tensor(&here_best);
                 let mut here = window(&points, at);
                 let adopted = source.where_self(&better.unsqueeze(-1), &here);
-                let _ = here.copy_(&adopted);
-                let _ = here_best.copy_(&d.minimum(&here_best));
+                here.copy_(&adopted);
+                here_best.copy_(&d.minimum(&here_best));
                 z += lz;
             }
         }
@@ -494,7 +494,7 @@ pub fn grid_signed_distances(
             faces.size()[0]
         );
     }
-    Ok(tch::no_grad(|| -> Result<Tensor> {
+    tch::no_grad(|| -> Result<Tensor> {
         let vertices = vertices.to_kind(Kind::Float);
         let faces = faces.to_kind(Kind::Int64).to_device(vertices.device());
         let (least, most) = (faces.min().int64_value(&[]), faces.max().int64_value(&[]));
@@ -510,7 +510,7 @@ pub fn grid_signed_distances(
         let magnitude = unsigned_distances_in_band(&vertices, &faces, frame, band);
         let winding = column_winding_numbers(&vertices, &faces, frame);
         Ok(magnitude.where_self(&winding.lt(0.5), &(-&magnitude)))
-    })?)
+    })
 }
 
 #[cfg(test)]
@@ -678,7 +678,7 @@ mod tests {
             let want = inside(p, boxes[0], boxes[1]) as i32 + inside(p, boxes[2], boxes[3]) as i32;
             assert_eq!(got, want as f32, "node {p:?}");
         }
-        assert!(w.iter().any(|&x| x == 2.0));
+        assert!(w.contains(&2.0));
     }
 
     #[test]
@@ -726,7 +726,7 @@ mod tests {
             checked += 1;
         }
         assert_eq!(checked, frame.nodes());
-        assert!(d.iter().any(|&v| v == band) && d.iter().any(|&v| v < -0.05));
+        assert!(d.contains(&band) && d.iter().any(|&v| v < -0.05));
     }
 
     /// A small closed mesh that overlaps itself: two crossing ellipsoids and a box sunk
