@@ -10,7 +10,7 @@ use avatargen::apps::cameras::portrait_camera;
 use avatargen::config::Config;
 use avatargen::model::canonical_mapping::NearestVertices;
 use avatargen::model::device_geometry::{
-    distance_chunk_rows, nearest_vertices, DeviceBody, GeometryBackend, GridSpec, Skinning,
+    distance_chunk_rows, nearest_vertices, DeviceBody, GeometryBackend, GridSpec, SdfGrid, Skinning,
 };
 use avatargen::model::{BodyContext, GenerateOptions, LoadedGenerator, PosedBodies};
 use avatargen_body::tensors::{tensor_to_points, tensor_to_vec_f32};
@@ -182,6 +182,109 @@ fn grid_body_sdf_and_signs_match_the_engine_in_several_poses() {
         assert!(a.max < 10e-3, "{name}: max error {}", a.max);
         assert!(a.signs > 0.99, "{name}: signs agree {}", a.signs);
         assert!(a.signs_beyond_2mm > 0.999, "{name}: {}", a.signs_beyond_2mm);
+    }
+}
+
+/// How far from the surface (engine's |d|) a node's sign may differ from the engine's
+/// without the exact winding number (brute force, f64) deciding between them: the
+/// column count is the exact winding number at a point shifted by microns, so only nodes
+/// on the surface may differ from it; the engine's hybrid sign is wrong at a few nodes
+/// centimetres inside the walk pose's self-intersections (docs/architecture.md).
+const NODE_SIGN_TOLERANCE: f32 = 1e-4;
+
+#[test]
+fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
+    // The grid the device backend builds (exact point-triangle distances near the
+    // surface, jump flooding beyond, column winding numbers) against the same grid's
+    // nodes from the engine's BVH (closest point, hybrid sign).
+    let context = context();
+    let spec = GridSpec::for_cull_margin(0.1);
+    let reach = spec.spacing * 3f32.sqrt();
+    for name in POSES {
+        let bodies = posed(&context, name);
+        let vertices = bodies.output.vertices.get(0);
+        // Timings are printed for the docs, never asserted.
+        let started = std::time::Instant::now();
+        let ours =
+            SdfGrid::from_mesh(&vertices, &bodies.faces, bodies.bounds[0], 0.15, &spec).unwrap();
+        let ours_s = started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
+        let engine =
+            SdfGrid::build(&bodies.bvhs[0], bodies.bounds[0], 0.15, &spec, Device::Cpu).unwrap();
+        let engine_s = started.elapsed().as_secs_f64();
+        eprintln!("{name}: tensor ops {ours_s:.2} s, engine {engine_s:.2} s");
+        assert_eq!(ours.dims(), engine.dims());
+        let (a, b) = (
+            tensor_to_vec_f32(ours.values()),
+            tensor_to_vec_f32(engine.values()),
+        );
+        let (mut near_worst, mut near) = (0f32, 0usize);
+        let mut band_errors = Vec::new();
+        let (mut flipped, mut flipped_farthest, mut inside) = (0usize, 0f32, 0usize);
+        let mut engine_wrong = 0usize;
+        let frame = SdfGrid::frame(bodies.bounds[0], 0.15, &spec).unwrap();
+        let mesh = avatargen_geometry::TriMesh {
+            positions: bodies.vertices[0].clone(),
+            triangles: context.model.faces.clone(),
+            normals: None,
+            colors: None,
+        };
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            if (*x < 0.0) != (*y < 0.0) && y.abs() > NODE_SIGN_TOLERANCE {
+                let [nx, ny, _] = frame.dims;
+                let i = i as i64;
+                let idx = [i % nx, (i / nx) % ny, i / (nx * ny)];
+                let p: Vec3 = std::array::from_fn(|k| frame.lo[k] + idx[k] as f32 * frame.spacing);
+                let w = avatargen_geometry::bvh::testing::brute_force_winding_number(&mesh, p);
+                // Where the two differ off the surface, the exact winding number decides.
+                assert_eq!(
+                    w >= 0.5,
+                    *x < 0.0,
+                    "{name}: node {p:?}: ours {x}, winding {w}"
+                );
+                engine_wrong += 1;
+            }
+            let (mx, my) = (x.abs(), y.abs());
+            if my <= reach {
+                near_worst = near_worst.max((mx - my).abs());
+                near += 1;
+            } else if my < spec.band {
+                // Flooded: an upper bound of the engine's exact distance.
+                assert!(
+                    mx >= my - 2e-5,
+                    "{name}: flooded {mx} below the engine's {my}"
+                );
+                band_errors.push(mx - my);
+            }
+            if (*x < 0.0) != (*y < 0.0) {
+                flipped += 1;
+                flipped_farthest = flipped_farthest.max(my);
+            }
+            inside += (*y < 0.0) as usize;
+        }
+        band_errors.sort_by(f32::total_cmp);
+        let count = band_errors.len();
+        let mean = band_errors.iter().map(|&e| f64::from(e)).sum::<f64>() / count as f64;
+        let p99 = band_errors[count * 99 / 100];
+        let worst = band_errors[count - 1];
+        let above_mm = band_errors.iter().filter(|&&e| e > 1e-3).count();
+        eprintln!(
+            "{name}: {} nodes ({inside} inside); {near} within a cell diagonal: largest |difference| {near_worst:.1e} m; {count} farther in the band: excess mean {:.3} mm, 99th percentile {:.3} mm, max {:.3} mm, {above_mm} above 1 mm; {flipped} signs differ, the farthest {flipped_farthest:.1e} m from the surface",
+            a.len(),
+            mean * 1e3,
+            p99 * 1e3,
+            worst * 1e3,
+        );
+        assert!(
+            near_worst < 2e-5,
+            "{name}: near nodes differ by {near_worst}"
+        );
+        assert!(
+            mean < 0.1e-3 && p99 < 1e-3 && worst < 2.5e-3,
+            "{name}: flooding error"
+        );
+        eprintln!("{name}: {engine_wrong} nodes farther than {NODE_SIGN_TOLERANCE} m where the engine's sign is not the exact winding number's (ours is)");
+        assert!(inside > a.len() / 50, "{name}: {inside} nodes inside");
     }
 }
 
