@@ -268,3 +268,61 @@ fn same_seed_same_image_and_checkpoints_round_trip() {
         .to_string()
         .contains("junk.safetensors"));
 }
+
+/// The training loop poses the next step's bodies on another thread, with a `Poser`'s
+/// copies of the context's tensors, and for the device backend builds their
+/// signed-distance grids there too: the generator renders those bit for bit as the
+/// bodies it poses itself.
+#[test]
+fn bodies_posed_on_another_thread_render_as_the_generators_own() {
+    use avatargen::model::device_geometry::GridSpec;
+    use avatargen::model::GeometryBackend;
+    for backend in [GeometryBackend::Engine, GeometryBackend::Device] {
+        let mut config = small_config();
+        config.generator.geometry_backend = Some(backend);
+        let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
+        let body = body_tensor(&walk_pose());
+        let bounds = PosedBodies::new(&model.context, &body).unwrap().bounds[0];
+        let camera = Tensor::from_slice(&portrait_camera(bounds, 0.4).unwrap().to_label())
+            .view([1, 25]);
+        let input = GeneratorInput {
+            z: latent(5, config.generator.z_dim).view([1, -1]),
+            conditioning_camera: camera.shallow_clone(),
+            render_camera: camera,
+            body: body.shallow_clone(),
+        };
+        let options = GenerateOptions::inference(&config, 1.0);
+        let own = model
+            .generator
+            .forward(&model.context, &input, &options)
+            .unwrap();
+        let poser = model.context.poser();
+        let g = config.generator.clone();
+        let labels = body.copy();
+        let posed = std::thread::spawn(move || {
+            let mut posed = poser.pose(&labels).unwrap();
+            if backend == GeometryBackend::Device {
+                let grid = GridSpec::for_cull_margin(g.cull_margin);
+                posed
+                    .prepare_device_bodies(g.ray_box_margin, &grid, Device::Cpu)
+                    .unwrap();
+            }
+            posed
+        })
+        .join()
+        .unwrap();
+        let ahead = model
+            .generator
+            .forward_posed(&model.context, &input, &options, Some(posed))
+            .unwrap();
+        for (name, a, b) in [
+            ("image", &own.image, &ahead.image),
+            ("raw", &own.raw_rgb, &ahead.raw_rgb),
+            ("depth", &own.depth, &ahead.depth),
+            ("mask", &own.mask, &ahead.mask),
+        ] {
+            assert!(a.equal(b), "{backend}: {name} differs");
+        }
+        assert_eq!(own.counts.evaluated, ahead.counts.evaluated);
+    }
+}

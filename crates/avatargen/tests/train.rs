@@ -45,6 +45,7 @@ fn micro_run(data: &Path, out: &Path, steps: usize, resume: bool) -> TrainOption
     TrainOptions {
         batch: None,
         world: None,
+        overlap: true,
         data: data.to_path_buf(),
         out: out.to_path_buf(),
         config: micro_config(),
@@ -67,6 +68,7 @@ fn twenty_steps_stay_finite_and_the_discriminator_learns() {
     let options = TrainOptions {
         batch: None,
         world: None,
+        overlap: true,
         data,
         out: out.clone(),
         config: micro_config(),
@@ -166,6 +168,63 @@ fn resume_reproduces_the_continuous_run() {
     }
 }
 
+/// Posing the next batch's bodies on the posing thread during a step is pure work moved
+/// off the step's path: a run with it logs bit for bit the losses of a run that poses in
+/// each step, and ends with bit for bit the same networks.
+#[test]
+fn posing_ahead_changes_no_result() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let steps = 5;
+    let train = |overlap: bool| {
+        let out = dir.path().join(format!("run_{overlap}"));
+        let mut options = micro_run(&data, &out, steps, false);
+        options.overlap = overlap;
+        let trainer = run(&options).unwrap();
+        (read_metrics(&out), trainer)
+    };
+    let (ahead, with) = train(true);
+    let (inline, without) = train(false);
+    // Every step took its bodies ready (the appearance-diversity pairs of `micro` and
+    // the face discriminator's head joints included); none was posed in the step.
+    let stats = with.prefetch_stats().unwrap();
+    assert_eq!((stats.taken, stats.missed), (steps as u64, 0), "{stats:?}");
+    assert!(without.prefetch_stats().is_none());
+    assert!(Config::micro().loss.appearance_diversity > 0.0);
+    assert_eq!(ahead.len(), steps);
+    assert_eq!(inline.len(), steps);
+    for (a, b) in ahead.iter().zip(&inline) {
+        for key in [
+            "generator",
+            "discriminator",
+            "adversarial_g",
+            "r1",
+            "eikonal",
+            "minimal_surface",
+            "deformation",
+            "prior",
+            "appearance_diversity",
+            "real_logit",
+            "fake_logit",
+            "alpha",
+        ] {
+            let (x, y) = (a[key].as_f64().unwrap(), b[key].as_f64().unwrap());
+            assert_eq!(x.to_bits(), y.to_bits(), "step {} {key}: {x} vs {y}", a["step"]);
+        }
+    }
+    for (vs_a, vs_b) in [
+        (&with.generator_vs, &without.generator_vs),
+        (&with.ema_vs, &without.ema_vs),
+        (&with.discriminators.vs, &without.discriminators.vs),
+    ] {
+        let b = vs_b.variables();
+        for (name, x) in vs_a.variables() {
+            assert!(x.equal(&b[&name]), "{name} differs");
+        }
+    }
+}
+
 #[test]
 fn a_second_run_refuses_to_start_over_a_trained_one_and_leaves_it_as_it_was() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
@@ -175,6 +234,7 @@ fn a_second_run_refuses_to_start_over_a_trained_one_and_leaves_it_as_it_was() {
     let options = |kimg: f64, minutes: Option<f64>| TrainOptions {
         batch: None,
         world: None,
+        overlap: true,
         kimg,
         minutes,
         ..micro_run(&data, &out, 0, false)
@@ -242,6 +302,7 @@ fn resume_after_a_crash_leaves_one_row_per_step_and_no_temporaries() {
     let err = run(&TrainOptions {
         batch: None,
         world: None,
+        overlap: true,
         data: other,
         ..options(6, true)
     })
@@ -317,6 +378,7 @@ fn metrics_at_snapshots_go_into_the_log_and_plot() {
     let options = TrainOptions {
         batch: None,
         world: None,
+        overlap: true,
         data,
         out: out.clone(),
         config,

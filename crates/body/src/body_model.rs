@@ -226,7 +226,16 @@ impl BodyModel {
     /// The model with every tensor moved to `device` and converted to `kind`
     /// (Float by default on load; Double for finite-difference tests).
     pub fn to(&self, device: Device, kind: Kind) -> BodyModel {
-        let move_ = |t: &Tensor| t.to_device(device).to_kind(kind);
+        self.map_tensors(|t| t.to_device(device).to_kind(kind))
+    }
+
+    /// The model with tensors of its own (`to` on the same device and kind shares
+    /// them): tensors are not `Sync`, so another thread that poses bodies gets a copy.
+    pub fn deep_copy(&self) -> BodyModel {
+        self.map_tensors(Tensor::copy)
+    }
+
+    fn map_tensors(&self, move_: impl Fn(&Tensor) -> Tensor) -> BodyModel {
         BodyModel {
             source: self.source.clone(),
             v_template: move_(&self.v_template),

@@ -88,6 +88,17 @@ impl CanonicalBody {
         }
     }
 
+    /// The same body in tensors of its own, for another thread ([`BodyModel::deep_copy`]).
+    pub fn deep_copy(&self) -> Self {
+        CanonicalBody {
+            vertices: self.vertices.copy(),
+            joints: self.joints.copy(),
+            transforms: self.transforms.copy(),
+            rest_vertices: self.rest_vertices.copy(),
+            bounding_box: self.bounding_box,
+        }
+    }
+
     /// Per-vertex rest-space offsets from an observed body's rest shape (its shape and
     /// pose blend shapes) to the canonical rest shape, (B, V, 3): what inverse LBS must
     /// take away between un-posing and re-posing into the Da-pose.

@@ -142,6 +142,10 @@ struct TrainArgs {
     /// with the run: a resumed run takes its own.
     #[arg(long, value_parser = parse_geometry)]
     geometry: Option<GeometryBackend>,
+    /// Pose each step's bodies within the step instead of on a second thread during the
+    /// step before (the results are the same; this is for timing comparisons).
+    #[arg(long)]
+    no_overlap: bool,
     /// Real images the snapshot evaluations compare with (the dataset's first).
     #[arg(long, default_value_t = 1000)]
     metrics_real: usize,
@@ -412,6 +416,11 @@ enum BenchWhat {
         /// device's default).
         #[arg(long, value_parser = parse_geometry)]
         geometry: Option<GeometryBackend>,
+        /// Time only with (`true`) or without (`false`) the bodies posed ahead on the
+        /// posing thread, as `train` does unless `--no-overlap` (default: a row for
+        /// each; with --nproc, with).
+        #[arg(long)]
+        overlap: Option<bool>,
         /// Data-parallel scaling: times 1 process, then N local ranks (`train --nproc`'s
         /// workers) at the same batch per rank, and reports sec/kimg and the scaling
         /// efficiency against 1 process.
@@ -1069,6 +1078,7 @@ fn main() -> Result<()> {
                 progress: true,
                 batch: args.batch,
                 world: launch.map(|l| l.rendezvous),
+                overlap: !args.no_overlap,
                 evaluation: match &args.metrics {
                     Some(list) => Some(avatargen::training::TrainEvaluation {
                         metrics: avatargen::evaluation::Metric::parse_list(list)?,
@@ -1230,7 +1240,8 @@ fn bench_rank(
     } else {
         None
     };
-    let row = apps::bench::training::bench_training(&config, batch, steps, device, data_parallel)?;
+    let row =
+        apps::bench::training::bench_training(&config, batch, steps, device, data_parallel, true)?;
     if at.rank == 0 {
         let row = apps::bench::training::ScalingRow::from(&row);
         match report {
@@ -1276,6 +1287,7 @@ fn bench(what: BenchWhat) -> Result<()> {
             batch,
             steps,
             geometry,
+            overlap,
             nproc,
             collective_timeout,
             report,
@@ -1289,19 +1301,30 @@ fn bench(what: BenchWhat) -> Result<()> {
             }
             let mut config = Config::named(&config)?;
             let mut rows = Vec::new();
+            let modes = match overlap {
+                Some(ahead) => vec![ahead],
+                None => vec![false, true],
+            };
             for backend in bench_backends(geometry) {
-                eprintln!(
-                    "timing {} training steps of {} with the {backend} geometry ...",
-                    steps + 2,
-                    config.name
-                );
-                config.generator.geometry_backend = Some(backend);
-                rows.push(apps::bench::training::bench_training(
-                    &config, batch, steps, device, None,
-                )?);
+                for &ahead in &modes {
+                    eprintln!(
+                        "timing {} training steps of {} with the {backend} geometry, bodies posed {} ...",
+                        steps + 2,
+                        config.name,
+                        if ahead { "ahead" } else { "in the step" }
+                    );
+                    config.generator.geometry_backend = Some(backend);
+                    rows.push(apps::bench::training::bench_training(
+                        &config, batch, steps, device, None, ahead,
+                    )?);
+                }
             }
             println!("training on {device:?}:");
             print!("{}", apps::bench::training::training_table(&rows));
+            println!(
+                "\nthe median step by stage, seconds on the step's thread (rest: losses, backward passes, discriminators, Adam; ahead: posing done on the posing thread during the step before):"
+            );
+            print!("{}", apps::bench::training::training_stages_table(&rows));
         }
         BenchWhat::Geometry { points } => {
             let rows = apps::bench::geometry::run(points)?;

@@ -247,6 +247,7 @@ pub fn run(request: &AblateRequest) -> Result<Vec<VariantResult>> {
             training::run(&TrainOptions {
                 batch: None,
                 world: None,
+                overlap: true,
                 data: request.data.clone(),
                 out: dir.clone(),
                 config,

@@ -4,6 +4,7 @@
 
 use anyhow::{Context, Result};
 use avatargen_body::tensors::tensor_to_points;
+use super::device_geometry::{DeviceBody, GridSpec};
 use avatargen_body::{BodyModel, BodyOutput, BodyParams, CanonicalBody};
 use avatargen_geometry::bvh::{Bvh, MeshTopology};
 use avatargen_geometry::kdtree::KdTree;
@@ -101,6 +102,18 @@ pub struct PosedBodies {
     /// The posed meshes the BVHs were built from, kept for the pool.
     meshes: Vec<TriMesh>,
     pool: SpatialPool,
+    /// The device backend's geometry, when it was built ahead of the render.
+    device_bodies: Option<PreparedDeviceBodies>,
+}
+
+/// [`DeviceBody`]s of every body of a batch and the settings they were built for: a
+/// render with other settings builds its own.
+#[derive(Debug)]
+struct PreparedDeviceBodies {
+    margin: f32,
+    spec: GridSpec,
+    device: Device,
+    bodies: Vec<DeviceBody>,
 }
 
 impl Drop for PosedBodies {
@@ -124,22 +137,78 @@ impl Drop for PosedBodies {
     }
 }
 
+/// What posing needs of a [`BodyContext`], in tensors of its own, so that a thread other
+/// than the context's can pose bodies (the training loop poses the next batch's while the
+/// current step runs; tensors are `Send` but not `Sync`). The structures it builds go
+/// back to the context's pool.
+#[derive(Debug)]
+pub struct Poser {
+    model: BodyModel,
+    canonical: CanonicalBody,
+    topology: Arc<MeshTopology>,
+    pool: SpatialPool,
+}
+
+impl BodyContext {
+    /// A [`Poser`] with copies of this context's tensors: it poses bit for bit as the
+    /// context does (the same values through the same operations).
+    pub fn poser(&self) -> Poser {
+        Poser {
+            model: self.model.deep_copy(),
+            canonical: self.canonical.deep_copy(),
+            topology: self.topology.clone(),
+            pool: self.pool.clone(),
+        }
+    }
+}
+
+impl Poser {
+    /// As [`PosedBodies::new`] with the context this poser came from.
+    pub fn pose(&self, body_vectors: &Tensor) -> Result<PosedBodies> {
+        PosedBodies::pose(
+            &self.model,
+            &self.canonical,
+            &self.topology,
+            &self.pool,
+            body_vectors,
+        )
+    }
+
+    pub fn model(&self) -> &BodyModel {
+        &self.model
+    }
+}
+
 impl PosedBodies {
     /// Poses the bodies of (B, 86) body vectors (the label layout).
     pub fn new(context: &BodyContext, body_vectors: &Tensor) -> Result<Self> {
+        Self::pose(
+            &context.model,
+            &context.canonical,
+            &context.topology,
+            &context.pool,
+            body_vectors,
+        )
+    }
+
+    fn pose(
+        model: &BodyModel,
+        canonical: &CanonicalBody,
+        topology: &Arc<MeshTopology>,
+        pool: &SpatialPool,
+        body_vectors: &Tensor,
+    ) -> Result<Self> {
         let params = BodyParams::from_vectors(&body_vectors.to_kind(Kind::Float));
-        let output = context.model.forward(&params);
-        let rest_offsets = context.canonical.rest_offsets(&output);
+        let output = model.forward(&params);
+        let rest_offsets = canonical.rest_offsets(&output);
         let batch = output.vertices.size()[0];
         let vertices: Vec<Vec<Vec3>> = (0..batch)
             .map(|b| tensor_to_points(&output.vertices.get(b)))
             .collect();
         // Tensors are not Sync: hand the threads only plain data.
-        let faces = &context.model.faces;
-        let topology = &context.topology;
+        let faces = &model.faces;
         let recycled: Vec<Option<BodySpatial>> = {
-            let mut free = context
-                .pool
+            let mut free = pool
                 .lock()
                 .map_err(|_| anyhow::anyhow!("the spatial structure pool was poisoned"))?;
             (0..vertices.len()).map(|_| free.pop()).collect()
@@ -186,12 +255,49 @@ impl PosedBodies {
             bvhs,
             bounds,
             meshes,
-            pool: context.pool.clone(),
+            pool: pool.clone(),
+            device_bodies: None,
         })
     }
 
     pub fn batch_size(&self) -> usize {
         self.vertices.len()
+    }
+
+    /// Builds every body's [`DeviceBody`] now (the signed-distance grids are the costly
+    /// part of posing for the device backend), for a render with these settings to take
+    /// instead of building them itself.
+    pub fn prepare_device_bodies(
+        &mut self,
+        margin: f32,
+        spec: &GridSpec,
+        device: Device,
+    ) -> Result<()> {
+        let bodies = (0..self.batch_size())
+            .map(|b| DeviceBody::new(self, b, margin, spec, device))
+            .collect::<Result<Vec<_>>>()?;
+        self.device_bodies = Some(PreparedDeviceBodies {
+            margin,
+            spec: *spec,
+            device,
+            bodies,
+        });
+        Ok(())
+    }
+
+    /// Body `b`'s [`DeviceBody`] when [`Self::prepare_device_bodies`] built it with these
+    /// settings.
+    pub fn prepared_device_body(
+        &self,
+        b: usize,
+        margin: f32,
+        spec: &GridSpec,
+        device: Device,
+    ) -> Option<&DeviceBody> {
+        self.device_bodies
+            .as_ref()
+            .filter(|p| p.margin == margin && p.spec == *spec && p.device == device)
+            .and_then(|p| p.bodies.get(b))
     }
 
     /// Bounds of body `b` grown by `margin`, as two (3,) tensors.

@@ -120,11 +120,29 @@ impl Generator {
         input: &GeneratorInput,
         options: &GenerateOptions,
     ) -> Result<GeneratorOutput> {
+        self.forward_posed(context, input, options, None)
+    }
+
+    /// [`Self::forward`] with `input.body` already posed (the training loop poses the
+    /// next step's bodies on another thread while this one runs): `posed` must be
+    /// `PosedBodies::new(context, &input.body)`, which the caller vouches for.
+    pub fn forward_posed(
+        &self,
+        context: &BodyContext,
+        input: &GeneratorInput,
+        options: &GenerateOptions,
+        posed: Option<PosedBodies>,
+    ) -> Result<GeneratorOutput> {
         let (ws, planes) = self.synthesize(&input.z, &input.conditioning_camera, options);
-        self.render_planes(
+        let bodies = match posed {
+            Some(bodies) => bodies,
+            None => stage(Stage::Posing, || PosedBodies::new(context, &input.body))?,
+        };
+        self.render_posed(
             context,
             ws,
             planes,
+            &bodies,
             &input.body,
             &input.render_camera,
             options,
@@ -162,10 +180,24 @@ impl Generator {
         options: &GenerateOptions,
     ) -> Result<GeneratorOutput> {
         let bodies = stage(Stage::Posing, || PosedBodies::new(context, body))?;
+        self.render_posed(context, ws, planes, &bodies, body, render_camera, options)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn render_posed(
+        &self,
+        context: &BodyContext,
+        ws: Tensor,
+        planes: Tensor,
+        bodies: &PosedBodies,
+        body: &Tensor,
+        render_camera: &Tensor,
+        options: &GenerateOptions,
+    ) -> Result<GeneratorOutput> {
         let batch = FieldBatch {
             field: &self.field,
             context,
-            bodies: &bodies,
+            bodies,
             planes: &planes,
             w: &ws.select(1, 0),
             body_vectors: body,

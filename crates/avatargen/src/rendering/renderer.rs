@@ -204,17 +204,25 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
         let (lo, hi) = batch
             .bodies
             .box_tensors(b, cfg.ray_box_margin, cameras.device());
+        let built;
         let device_body = match backend {
             GeometryBackend::Engine => None,
-            GeometryBackend::Device => Some(stage(Stage::Posing, || {
-                DeviceBody::new(
-                    batch.bodies,
-                    b,
-                    cfg.ray_box_margin,
-                    &GridSpec::for_cull_margin(cfg.cull_margin),
-                    cameras.device(),
-                )
-            })?),
+            GeometryBackend::Device => {
+                let spec = GridSpec::for_cull_margin(cfg.cull_margin);
+                let margin = cfg.ray_box_margin;
+                match batch
+                    .bodies
+                    .prepared_device_body(b, margin, &spec, cameras.device())
+                {
+                    Some(prepared) => Some(prepared),
+                    None => {
+                        built = stage(Stage::Posing, || {
+                            DeviceBody::new(batch.bodies, b, margin, &spec, cameras.device())
+                        })?;
+                        Some(&built)
+                    }
+                }
+            }
         };
         let mut body_features = Vec::new();
         let mut body_depths = Vec::new();
@@ -228,7 +236,7 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
             let mut spans = RaySpans { near, far, hit };
             if options.switches.body_guided_bounds {
                 let radius = cfg.cull_margin + batch.context.max_edge_length;
-                spans = stage(Stage::RayBounds, || match &device_body {
+                spans = stage(Stage::RayBounds, || match device_body {
                     Some(body) => {
                         body_band_bounds_on_device(&body.vertices, &o, &d, &spans, per_ray, radius)
                     }
@@ -241,7 +249,7 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
             let deltas = deltas * spans.hit.to_kind(Kind::Float).unsqueeze(1);
             let points = (o.unsqueeze(1) + d.unsqueeze(1) * t.unsqueeze(-1)).view([-1, 3]);
             let evaluated =
-                evaluate_samples(batch, b, &points, &spans.hit, options, device_body.as_ref())?;
+                evaluate_samples(batch, b, &points, &spans.hit, options, device_body)?;
             counts.evaluated += evaluated.count;
             counts.total += points.size()[0] as usize;
             let (colour, depth, opacity) = stage(Stage::Integration, || {

@@ -7,7 +7,8 @@
 //! - [`losses`]: the paper's loss terms; [`ema`]: the generator average;
 //!   [`adam`]: the optimiser with its state in checkpoints;
 //! - [`trainer`]: the networks and counters of a run, saved and resumed exactly;
-//! - [`checkpoint`]: the safetensors format and its metadata; [`snapshot`]: grids.
+//! - [`checkpoint`]: the safetensors format and its metadata; [`snapshot`]: grids;
+//! - [`prefetch`]: the next batch's bodies posed on another thread during a step.
 
 pub mod adam;
 pub mod checkpoint;
@@ -15,6 +16,7 @@ pub mod distributed;
 pub mod ema;
 pub mod losses;
 pub mod phases;
+pub mod prefetch;
 pub mod run;
 pub mod snapshot;
 pub mod trainer;

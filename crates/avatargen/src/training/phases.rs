@@ -21,7 +21,9 @@ use crate::discriminator::{
 };
 use crate::model::{GenerateOptions, GeneratorInput, GeneratorOutput};
 use crate::rendering::SampleData;
+use super::prefetch::PreparedBodies;
 use crate::stylegan::upfirdn::resize_bilinear_aa;
+use crate::timing::{stage, Stage};
 use anyhow::{bail, Context, Result};
 use std::time::Instant;
 use tch::{Kind, Tensor};
@@ -104,6 +106,17 @@ impl FakeLabels {
 pub fn diversity_pairs(batch: i64, device: tch::Device) -> Tensor {
     let i = Tensor::arange(batch, (Kind::Int64, device));
     &i - i.remainder(2)
+}
+
+/// Which of a batch's labels the fakes take ([`FakeLabels`]): None, each its own; with
+/// the appearance-diversity term, [`diversity_pairs`]. Shared with the posing thread,
+/// which poses the fakes' bodies ahead.
+pub(crate) fn fake_label_index(
+    loss: &LossConfig,
+    batch: i64,
+    device: tch::Device,
+) -> Option<Tensor> {
+    (loss.appearance_diversity > 0.0).then(|| diversity_pairs(batch, device))
 }
 
 /// The face discriminator's logits for head crops of `image`.
@@ -255,8 +268,15 @@ impl Trainer {
         }
     }
 
-    /// The batch on the device, its conditioning swap and head positions.
-    fn step_batch(&self, images: &Tensor, cameras: &Tensor, bodies: &Tensor) -> StepBatch {
+    /// The batch on the device, its conditioning swap and head positions; `head_joints`,
+    /// when given, are the labels' head joints prepared ahead ([`PreparedBodies`]).
+    fn step_batch(
+        &self,
+        images: &Tensor,
+        cameras: &Tensor,
+        bodies: &Tensor,
+        prepared_heads: Option<&Tensor>,
+    ) -> StepBatch {
         let cfg = &self.config;
         let batch = images.size()[0];
         let resolution = cfg.generator.image_resolution as i64;
@@ -272,11 +292,11 @@ impl Trainer {
             .lt(cfg.train.swap_probability);
         let shuffled = cameras.roll([1], [0]);
         let conditioning_cameras = shuffled.where_self(&swap.unsqueeze(1), &cameras);
-        let heads = project(
-            &cameras,
-            &head_joints(&self.context.model, &bodies),
-            resolution,
-        );
+        let joints = match prepared_heads {
+            Some(joints) => joints.shallow_clone(),
+            None => head_joints(&self.context.model, &bodies),
+        };
+        let heads = project(&cameras, &joints, resolution);
         let condition = Tensor::cat(&[&cameras, &bodies], 1);
         let own = FakeLabels {
             conditioning_cameras,
@@ -285,10 +305,9 @@ impl Trainer {
             condition: condition.shallow_clone(),
             heads: heads.shallow_clone(),
         };
-        let fake = if cfg.loss.appearance_diversity > 0.0 {
-            own.select(&diversity_pairs(batch, self.device))
-        } else {
-            own
+        let fake = match fake_label_index(&cfg.loss, batch, self.device) {
+            Some(index) => own.select(&index),
+            None => own,
         };
         StepBatch {
             real,
@@ -334,7 +353,16 @@ impl Trainer {
         }
         let world = self.data_parallel.as_ref().map_or(1, |d| d.world_size());
         let l = self.config.loss.clone();
-        let batch = self.step_batch(images, cameras, bodies);
+        let prepared = match self.prefetch.as_mut() {
+            Some(prefetch) => stage(Stage::Posing, || prefetch.take(bodies))?,
+            None => None,
+        };
+        let batch = self.step_batch(
+            images,
+            cameras,
+            bodies,
+            prepared.as_ref().map(|p| &p.heads),
+        );
         let batch_size = batch.real.size()[0];
         let global_batch = batch_size * world as i64;
         let input = GeneratorInput {
@@ -349,7 +377,12 @@ impl Trainer {
             body: batch.fake.bodies.shallow_clone(),
         };
         let options = GenerateOptions::training(&self.config, batch.neural_resolution);
-        let out = self.generator.forward(&self.context, &input, &options)?;
+        let out = self.generator.forward_posed(
+            &self.context,
+            &input,
+            &options,
+            prepared.map(|p| p.posed),
+        )?;
 
         // Generator phases. The discriminators' weights need no gradient here
         // (StyleGAN2-ADA switches them off too): that spares a third of their backward.
@@ -496,7 +529,7 @@ mod tests {
         config.loss.appearance_diversity = 0.0;
         let trainer = Trainer::new(&config, 0, Device::Cpu).unwrap();
         let (images, cameras, bodies) = labels(5);
-        let batch = trainer.step_batch(&images, &cameras, &bodies);
+        let batch = trainer.step_batch(&images, &cameras, &bodies, None);
         let fake = &batch.fake;
         // Every sample's mapping sees its neighbour's camera, never its own ...
         assert!(fake.conditioning_cameras.equal(&cameras.roll([1], [0])));
@@ -508,7 +541,7 @@ mod tests {
 
         let mut trainer = trainer;
         trainer.config.train.swap_probability = 0.0;
-        let batch = trainer.step_batch(&images, &cameras, &bodies);
+        let batch = trainer.step_batch(&images, &cameras, &bodies, None);
         assert!(batch.fake.conditioning_cameras.equal(&cameras));
     }
 
@@ -520,7 +553,7 @@ mod tests {
         let trainer = Trainer::new(&config, 0, Device::Cpu).unwrap();
         let (images, cameras, bodies) = labels(5);
         let bodies = bodies + Tensor::arange(5, (Kind::Float, Device::Cpu)).unsqueeze(1);
-        let batch = trainer.step_batch(&images, &cameras, &bodies);
+        let batch = trainer.step_batch(&images, &cameras, &bodies, None);
         let fake = &batch.fake;
         // Labels 0, 0, 2, 2, 4: pairs (0, 1) and (2, 3) share everything the generator
         // and the discriminators see; the odd last sample keeps its own.

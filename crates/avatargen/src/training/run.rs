@@ -48,6 +48,9 @@ pub struct TrainOptions {
     /// This process's place in data-parallel training (torchrun's environment); None or
     /// a world of 1: alone.
     pub world: Option<Rendezvous>,
+    /// Pose each next batch's bodies on another thread while the step before it runs
+    /// ([`super::prefetch`]; the same results, sooner); false: each step poses its own.
+    pub overlap: bool,
 }
 
 /// `avatargen train --metrics`: what to compute at each snapshot, on how many images.
@@ -397,6 +400,11 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         }
         Ok(())
     };
+    // One batch ahead of the step, so that its bodies are posed during the step before.
+    let mut batch = loader.next_batch()?;
+    if options.overlap {
+        trainer.prefetch_bodies(&batch.bodies)?;
+    }
     while trainer.images_seen < target_images {
         if let Some(m) = options.minutes {
             let out_of_time = started
@@ -414,8 +422,13 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
             }
         }
         let step_started = Instant::now();
-        let batch = loader.next_batch()?;
-        let mut metrics = trainer.train_step(&batch.images, &batch.cameras, &batch.bodies)?;
+        let next = loader.next_batch()?;
+        if options.overlap {
+            trainer.prefetch_bodies(&next.bodies)?;
+        }
+        let current = std::mem::replace(&mut batch, next);
+        let mut metrics =
+            trainer.train_step(&current.images, &current.cameras, &current.bodies)?;
         metrics.sec_per_kimg =
             step_started.elapsed().as_secs_f64() * 1000.0 / config.train.batch_size as f64;
         let Some(log) = metrics_file.as_mut() else {

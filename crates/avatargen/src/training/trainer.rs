@@ -7,7 +7,10 @@ use super::distributed::data_parallel::named_moments;
 use super::distributed::DataParallel;
 use crate::config::Config;
 use crate::discriminator::{Discriminator, DiscriminatorConfig};
-use crate::model::{BodyContext, Generator};
+use super::phases::fake_label_index;
+use super::prefetch::{BodyPrefetch, PrefetchStats, PrepareSpec};
+use crate::model::device_geometry::GridSpec;
+use crate::model::{BodyContext, GenerateOptions, Generator, GeometryBackend};
 use anyhow::{bail, Context, Result};
 use avatargen_body::BodyModel;
 use std::collections::BTreeMap;
@@ -61,6 +64,9 @@ pub struct Trainer {
     pub data_labels: Option<String>,
     /// The process group of data-parallel training ([`Trainer::join`]); None alone.
     pub data_parallel: Option<DataParallel>,
+    /// The thread posing later steps' bodies ([`Trainer::prefetch_bodies`]), started by
+    /// the first batch handed to it.
+    pub(super) prefetch: Option<BodyPrefetch>,
 }
 
 impl Trainer {
@@ -96,7 +102,47 @@ impl Trainer {
             seed,
             data_labels: None,
             data_parallel: None,
+            prefetch: None,
         })
+    }
+
+    /// Hands the body labels (B, 86) of a batch that a later step trains on to the
+    /// posing thread, which prepares them while the steps before it run: the step that
+    /// gets these very labels takes them ready instead of posing them itself, and
+    /// computes bit for bit the same ([`super::prefetch`]). Batches are taken in the
+    /// order they were handed over; a step whose labels are not the next handed over
+    /// poses its own.
+    pub fn prefetch_bodies(&mut self, bodies: &Tensor) -> Result<()> {
+        let spec = self.prepare_spec(bodies.size()[0]);
+        let prefetch = match &mut self.prefetch {
+            Some(p) => p,
+            None => self.prefetch.insert(BodyPrefetch::new(self.context.poser())?),
+        };
+        prefetch.submit(bodies, spec)
+    }
+
+    /// What the posing thread has done so far; None before the first batch was handed
+    /// to it.
+    pub fn prefetch_stats(&self) -> Option<PrefetchStats> {
+        self.prefetch.as_ref().map(BodyPrefetch::stats)
+    }
+
+    /// What a step of `batch` labels renders with, as it renders (the same config and
+    /// resolution), so that the posing thread builds what the render would.
+    fn prepare_spec(&self, batch: i64) -> PrepareSpec {
+        let options = GenerateOptions::training(&self.config, self.neural_resolution());
+        let backend = GeometryBackend::resolve(options.render.switches.geometry, self.device);
+        let field = self.generator.field.config();
+        PrepareSpec {
+            device: self.device,
+            fake_index: fake_label_index(&self.config.loss, batch, self.device),
+            device_geometry: (backend == GeometryBackend::Device).then(|| {
+                (
+                    field.ray_box_margin,
+                    GridSpec::for_cull_margin(field.cull_margin),
+                )
+            }),
+        }
     }
 
     /// Makes this trainer one rank of data-parallel training: the networks, the EMA,

@@ -1,12 +1,15 @@
 //! `avatargen bench training`: seconds per thousand training images with the lazy R1
-//! amortised, the generator's and discriminator's halves of a step, and peak memory.
+//! amortised, the generator's and discriminator's halves of a step, and peak memory;
+//! and a timeline of the step by stage, with the bodies posed in the step or ahead of it
+//! on the posing thread ([`crate::training::prefetch`]), so that what the overlap hides
+//! shows.
 
-use super::median;
 use crate::apps::cameras::portrait_camera;
 use crate::config::Config;
 use crate::model::GeometryBackend;
 use crate::model::PosedBodies;
 use crate::training::distributed::DataParallel;
+use crate::timing::{record, Stage, StageTimes};
 use crate::training::Trainer;
 use anyhow::Result;
 use avatargen_body::assets::asset_pose;
@@ -35,19 +38,29 @@ pub struct TrainingBench {
     pub geometry: GeometryBackend,
     /// Data-parallel ranks that took the steps together (`batch_size` images each).
     pub ranks: usize,
+    /// Whether each step's bodies were posed ahead, during the step before.
+    pub overlap: bool,
+    /// The stages of the median step without R1, on the step's own thread: with the
+    /// overlap, `posing` is only what the step waited for its prepared bodies.
+    pub stages: StageTimes,
+    /// What that step's preparation took on the posing thread (zero without overlap).
+    pub posing_ahead: Duration,
 }
 
 /// Times `steps` training steps of `config` at `batch_size` on random images labelled
 /// with the walk pose and portrait cameras (content does not change the cost): a warm-up
 /// step, `steps` steps without R1 (median), and one with it. With `data_parallel`,
 /// `batch_size` is each rank's and the steps are the ranks' steps together (gradient
-/// all-reduce included); sec/kimg counts every rank's images.
+/// all-reduce included); sec/kimg counts every rank's images. With `overlap`, each
+/// step's bodies are handed to the posing thread before the step ahead of it, as
+/// `train` does.
 pub fn bench_training(
     config: &Config,
     batch_size: usize,
     steps: usize,
     device: Device,
     data_parallel: Option<DataParallel>,
+    overlap: bool,
 ) -> Result<TrainingBench> {
     anyhow::ensure!(
         (1..=1024).contains(&batch_size),
@@ -73,27 +86,48 @@ pub fn bench_training(
     let r = config.generator.image_resolution as i64;
     let images = Tensor::rand([batch_size as i64, 3, r, r], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
     let interval = config.loss.r1_interval.max(1) as u64;
-    let mut time_step = |step: u64| -> Result<(Duration, (f64, f64))> {
+    if overlap {
+        // The warm-up step's bodies; each step then hands over the next one's.
+        trainer.prefetch_bodies(&bodies)?;
+    }
+    let mut time_step = |step: u64| -> Result<StepTiming> {
         // The step counter decides whether the lazy R1 runs; nothing else reads it here.
         trainer.step = step;
+        let ahead_before = trainer.prefetch_stats().unwrap_or_default().background;
         let started = Instant::now();
-        let metrics = trainer.train_step(&images, &cameras, &bodies)?;
-        let split = (metrics.seconds_generator, metrics.seconds_discriminator);
-        Ok((started.elapsed(), split))
+        if overlap {
+            trainer.prefetch_bodies(&bodies)?;
+        }
+        let (metrics, stages) = record(|| trainer.train_step(&images, &cameras, &bodies));
+        let metrics = metrics?;
+        let elapsed = started.elapsed();
+        let stats = trainer.prefetch_stats().unwrap_or_default();
+        anyhow::ensure!(
+            stats.missed == 0,
+            "the bench's steps missed their prepared bodies"
+        );
+        Ok(StepTiming {
+            elapsed,
+            split: (metrics.seconds_generator, metrics.seconds_discriminator),
+            stages,
+            posing_ahead: stats.background.saturating_sub(ahead_before),
+        })
     };
     // A warm-up step without R1 (allocator, oneDNN kernels), then the timed ones.
     time_step(1)?;
     let mut plain = Vec::new();
     let mut splits = Vec::new();
     for i in 0..steps.max(1) {
-        let (elapsed, split) = time_step(2 + (i as u64 % (interval - 1).max(1)))?;
-        plain.push(elapsed);
-        splits.push(split);
+        let timing = time_step(2 + (i as u64 % (interval - 1).max(1)))?;
+        splits.push(timing.split);
+        plain.push(timing);
     }
-    let (r1_step, _) = time_step(interval)?;
+    let r1_step = time_step(interval)?.elapsed;
     splits.sort_by(|a, b| (a.0 + a.1).total_cmp(&(b.0 + b.1)));
     let (generator_half, discriminator_half) = splits[splits.len() / 2];
-    let plain_step = median(plain);
+    plain.sort_by_key(|t| t.elapsed);
+    let middle = plain.swap_remove(plain.len() / 2);
+    let plain_step = middle.elapsed;
     let interval = interval as f64;
     let per_step = (plain_step.as_secs_f64() * (interval - 1.0) + r1_step.as_secs_f64()) / interval;
     Ok(TrainingBench {
@@ -107,7 +141,19 @@ pub fn bench_training(
         peak_memory: peak_resident_memory(),
         geometry: GeometryBackend::resolve(config.generator.geometry_backend, device),
         ranks,
+        overlap,
+        stages: middle.stages,
+        posing_ahead: middle.posing_ahead,
     })
+}
+
+/// One timed step.
+struct StepTiming {
+    elapsed: Duration,
+    /// The generator's and the discriminator's halves, seconds.
+    split: (f64, f64),
+    stages: StageTimes,
+    posing_ahead: Duration,
 }
 
 /// Peak resident memory of this process from `/proc/self/status` (Linux only).
@@ -122,8 +168,17 @@ pub fn peak_resident_memory() -> Option<u64> {
 pub fn training_table(rows: &[TrainingBench]) -> String {
     use std::fmt::Write;
     let mut out = format!(
-        "{:<10} {:<8} {:>6} {:>12} {:>8} {:>8} {:>12} {:>12} {:>10}\n",
-        "config", "geometry", "batch", "step s", "G s", "D s", "R1 step s", "sec/kimg", "peak RSS"
+        "{:<10} {:<8} {:<7} {:>6} {:>12} {:>8} {:>8} {:>12} {:>12} {:>10}\n",
+        "config",
+        "geometry",
+        "overlap",
+        "batch",
+        "step s",
+        "G s",
+        "D s",
+        "R1 step s",
+        "sec/kimg",
+        "peak RSS"
     );
     for r in rows {
         let memory = r.peak_memory.map_or("-".to_string(), |b| {
@@ -131,9 +186,10 @@ pub fn training_table(rows: &[TrainingBench]) -> String {
         });
         let _ = writeln!(
             out,
-            "{:<10} {:<8} {:>6} {:>12.3} {:>8.3} {:>8.3} {:>12.3} {:>12.0} {:>10}",
+            "{:<10} {:<8} {:<7} {:>6} {:>12.3} {:>8.3} {:>8.3} {:>12.3} {:>12.0} {:>10}",
             r.name,
             r.geometry.name(),
+            overlap_name(r.overlap),
             r.batch_size,
             r.plain_step.as_secs_f64(),
             r.generator_half.as_secs_f64(),
@@ -141,6 +197,49 @@ pub fn training_table(rows: &[TrainingBench]) -> String {
             r.r1_step.as_secs_f64(),
             r.sec_per_kimg,
             memory
+        );
+    }
+    out
+}
+
+fn overlap_name(overlap: bool) -> &'static str {
+    if overlap {
+        "ahead"
+    } else {
+        "inline"
+    }
+}
+
+/// The timeline of each row's median step (seconds, the step's own thread): its
+/// generator stages, `rest` for everything else (the losses, the backward passes, the
+/// discriminators, Adam, the EMA), and `ahead` for the posing done on the posing thread
+/// during the step before, off the step's path. With the overlap, `posing` is what the
+/// step still waited for its bodies.
+pub fn training_stages_table(rows: &[TrainingBench]) -> String {
+    use std::fmt::Write;
+    let mut out = format!("{:<10} {:<8} {:<7}", "config", "geometry", "overlap");
+    for s in Stage::ALL {
+        let _ = write!(out, " {:>8}", s.label());
+    }
+    let _ = writeln!(out, " {:>8} {:>8} {:>8}", "rest", "step", "ahead");
+    for r in rows {
+        let _ = write!(
+            out,
+            "{:<10} {:<8} {:<7}",
+            r.name,
+            r.geometry.name(),
+            overlap_name(r.overlap)
+        );
+        for s in Stage::ALL {
+            let _ = write!(out, " {:>8.3}", r.stages.get(s).as_secs_f64());
+        }
+        let rest = r.plain_step.saturating_sub(r.stages.total());
+        let _ = writeln!(
+            out,
+            " {:>8.3} {:>8.3} {:>8.3}",
+            rest.as_secs_f64(),
+            r.plain_step.as_secs_f64(),
+            r.posing_ahead.as_secs_f64()
         );
     }
     out

@@ -145,6 +145,7 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
     let trainer = training::run(&TrainOptions {
         batch: None,
         world: None,
+        overlap: true,
         data: data.clone(),
         out: run_dir.clone(),
         config,
