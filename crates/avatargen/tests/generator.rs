@@ -283,8 +283,8 @@ fn bodies_posed_on_another_thread_render_as_the_generators_own() {
         let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
         let body = body_tensor(&walk_pose());
         let bounds = PosedBodies::new(&model.context, &body).unwrap().bounds[0];
-        let camera = Tensor::from_slice(&portrait_camera(bounds, 0.4).unwrap().to_label())
-            .view([1, 25]);
+        let camera =
+            Tensor::from_slice(&portrait_camera(bounds, 0.4).unwrap().to_label()).view([1, 25]);
         let input = GeneratorInput {
             z: latent(5, config.generator.z_dim).view([1, -1]),
             conditioning_camera: camera.shallow_clone(),

@@ -210,7 +210,12 @@ fn posing_ahead_changes_no_result() {
             "alpha",
         ] {
             let (x, y) = (a[key].as_f64().unwrap(), b[key].as_f64().unwrap());
-            assert_eq!(x.to_bits(), y.to_bits(), "step {} {key}: {x} vs {y}", a["step"]);
+            assert_eq!(
+                x.to_bits(),
+                y.to_bits(),
+                "step {} {key}: {x} vs {y}",
+                a["step"]
+            );
         }
     }
     for (vs_a, vs_b) in [

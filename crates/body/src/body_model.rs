@@ -240,7 +240,7 @@ impl BodyModel {
             source: self.source.clone(),
             v_template: move_(&self.v_template),
             shapedirs: move_(&self.shapedirs),
-            posedirs: self.posedirs.as_ref().map(move_),
+            posedirs: self.posedirs.as_ref().map(&move_),
             joints: match &self.joints {
                 JointModel::Regressor(r) => JointModel::Regressor(move_(r)),
                 JointModel::Template {

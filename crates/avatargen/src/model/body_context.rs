@@ -2,9 +2,9 @@
 //! spatial structures (k-d tree over vertices, BVH over triangles) the canonical mapping
 //! and the body SDF query. Rebuilt for every batch, since every sample has its own pose.
 
+use super::device_geometry::{DeviceBody, GridSpec};
 use anyhow::{Context, Result};
 use avatargen_body::tensors::tensor_to_points;
-use super::device_geometry::{DeviceBody, GridSpec};
 use avatargen_body::{BodyModel, BodyOutput, BodyParams, CanonicalBody};
 use avatargen_geometry::bvh::{Bvh, MeshTopology};
 use avatargen_geometry::kdtree::KdTree;

@@ -248,8 +248,7 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
             let (t, deltas) = stratified_depths(&spans.near, &spans.far, per_ray, options.jitter);
             let deltas = deltas * spans.hit.to_kind(Kind::Float).unsqueeze(1);
             let points = (o.unsqueeze(1) + d.unsqueeze(1) * t.unsqueeze(-1)).view([-1, 3]);
-            let evaluated =
-                evaluate_samples(batch, b, &points, &spans.hit, options, device_body)?;
+            let evaluated = evaluate_samples(batch, b, &points, &spans.hit, options, device_body)?;
             counts.evaluated += evaluated.count;
             counts.total += points.size()[0] as usize;
             let (colour, depth, opacity) = stage(Stage::Integration, || {

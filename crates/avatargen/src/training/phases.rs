@@ -21,7 +21,6 @@ use crate::discriminator::{
 };
 use crate::model::{GenerateOptions, GeneratorInput, GeneratorOutput};
 use crate::rendering::SampleData;
-use super::prefetch::PreparedBodies;
 use crate::stylegan::upfirdn::resize_bilinear_aa;
 use crate::timing::{stage, Stage};
 use anyhow::{bail, Context, Result};
@@ -268,8 +267,9 @@ impl Trainer {
         }
     }
 
-    /// The batch on the device, its conditioning swap and head positions; `head_joints`,
-    /// when given, are the labels' head joints prepared ahead ([`PreparedBodies`]).
+    /// The batch on the device, its conditioning swap and head positions;
+    /// `prepared_heads`, when given, are the labels' head joints prepared ahead
+    /// ([`super::prefetch::PreparedBodies`]).
     fn step_batch(
         &self,
         images: &Tensor,
@@ -357,12 +357,7 @@ impl Trainer {
             Some(prefetch) => stage(Stage::Posing, || prefetch.take(bodies))?,
             None => None,
         };
-        let batch = self.step_batch(
-            images,
-            cameras,
-            bodies,
-            prepared.as_ref().map(|p| &p.heads),
-        );
+        let batch = self.step_batch(images, cameras, bodies, prepared.as_ref().map(|p| &p.heads));
         let batch_size = batch.real.size()[0];
         let global_batch = batch_size * world as i64;
         let input = GeneratorInput {

@@ -14,8 +14,8 @@ use crate::model::body_context::{PosedBodies, Poser};
 use crate::model::device_geometry::GridSpec;
 use anyhow::{anyhow, Context, Result};
 use std::collections::VecDeque;
-use std::sync::mpsc::{channel, sync_channel, Receiver, Sender, SyncSender};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, sync_channel, Receiver, Sender, SyncSender};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -23,7 +23,7 @@ use tch::{Device, Kind, Tensor};
 
 /// What a step needs prepared for its batch, fixed by the trainer's config when the
 /// batch is handed over.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct PrepareSpec {
     /// The training device: the step's bodies and the grids live there.
     pub device: Device,
@@ -122,13 +122,14 @@ impl BodyPrefetch {
                     // pool cannot borrow it.
                     let (owned, prepared) = pool.install(move || {
                         let started = Instant::now();
-                        let prepared = prepare(&owned, &job.bodies, job.spec).map(|(posed, heads)| {
-                            PreparedBodies {
-                                posed,
-                                heads,
-                                elapsed: started.elapsed(),
-                            }
-                        });
+                        let prepared =
+                            prepare(&owned, &job.bodies, job.spec).map(|(posed, heads)| {
+                                PreparedBodies {
+                                    posed,
+                                    heads,
+                                    elapsed: started.elapsed(),
+                                }
+                            });
                         (owned, prepared)
                     });
                     poser = Some(owned);

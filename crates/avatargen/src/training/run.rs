@@ -427,8 +427,7 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
             trainer.prefetch_bodies(&next.bodies)?;
         }
         let current = std::mem::replace(&mut batch, next);
-        let mut metrics =
-            trainer.train_step(&current.images, &current.cameras, &current.bodies)?;
+        let mut metrics = trainer.train_step(&current.images, &current.cameras, &current.bodies)?;
         metrics.sec_per_kimg =
             step_started.elapsed().as_secs_f64() * 1000.0 / config.train.batch_size as f64;
         let Some(log) = metrics_file.as_mut() else {

@@ -5,10 +5,10 @@ use super::adam::Adam;
 use super::checkpoint::{self, named_variables, GENERATOR_PREFIX, TRAINING_GENERATOR_PREFIX};
 use super::distributed::data_parallel::named_moments;
 use super::distributed::DataParallel;
-use crate::config::Config;
-use crate::discriminator::{Discriminator, DiscriminatorConfig};
 use super::phases::fake_label_index;
 use super::prefetch::{BodyPrefetch, PrefetchStats, PrepareSpec};
+use crate::config::Config;
+use crate::discriminator::{Discriminator, DiscriminatorConfig};
 use crate::model::device_geometry::GridSpec;
 use crate::model::{BodyContext, GenerateOptions, Generator, GeometryBackend};
 use anyhow::{bail, Context, Result};
@@ -116,7 +116,9 @@ impl Trainer {
         let spec = self.prepare_spec(bodies.size()[0]);
         let prefetch = match &mut self.prefetch {
             Some(p) => p,
-            None => self.prefetch.insert(BodyPrefetch::new(self.context.poser())?),
+            None => self
+                .prefetch
+                .insert(BodyPrefetch::new(self.context.poser())?),
         };
         prefetch.submit(bodies, spec)
     }
