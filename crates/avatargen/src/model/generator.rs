@@ -125,7 +125,8 @@ impl Generator {
 
     /// [`Self::forward`] with `input.body` already posed (the training loop poses the
     /// next step's bodies on another thread while this one runs): `posed` must be
-    /// `PosedBodies::new(context, &input.body)`, which the caller vouches for.
+    /// `input.body` posed with this context's body model (`PosedBodies::new` or the
+    /// context's `Poser`), which the caller vouches for.
     pub fn forward_posed(
         &self,
         context: &BodyContext,
