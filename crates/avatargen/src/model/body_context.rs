@@ -160,6 +160,7 @@ pub struct Poser {
     canonical: CanonicalBody,
     topology: Arc<MeshTopology>,
     pool: SpatialPool,
+    faces: Tensor,
 }
 
 impl BodyContext {
@@ -171,6 +172,7 @@ impl BodyContext {
             canonical: self.canonical.deep_copy(),
             topology: self.topology.clone(),
             pool: self.pool.clone(),
+            faces: self.faces.copy(),
         }
     }
 }
@@ -183,6 +185,7 @@ impl Poser {
             &self.canonical,
             &self.topology,
             &self.pool,
+            &self.faces,
             body_vectors,
         )
     }
@@ -200,6 +203,7 @@ impl PosedBodies {
             &context.canonical,
             &context.topology,
             &context.pool,
+            &context.faces,
             body_vectors,
         )
     }
@@ -209,6 +213,7 @@ impl PosedBodies {
         canonical: &CanonicalBody,
         topology: &Arc<MeshTopology>,
         pool: &SpatialPool,
+        face_indices: &Tensor,
         body_vectors: &Tensor,
     ) -> Result<Self> {
         let params = BodyParams::from_vectors(&body_vectors.to_kind(Kind::Float));
@@ -267,7 +272,7 @@ impl PosedBodies {
             trees,
             bvhs,
             bounds,
-            faces: context.faces.shallow_clone(),
+            faces: face_indices.shallow_clone(),
             meshes,
             pool: pool.clone(),
             device_bodies: None,
