@@ -188,8 +188,9 @@ fn grid_body_sdf_and_signs_match_the_engine_in_several_poses() {
 /// How far from the surface (engine's |d|) a node's sign may differ from the engine's
 /// without the exact winding number (brute force, f64) deciding between them: the
 /// column count is the exact winding number at a point shifted by microns, so only nodes
-/// on the surface may differ from it; the engine's hybrid sign is wrong at a few nodes
-/// centimetres inside the walk pose's self-intersections (docs/architecture.md).
+/// on the surface may differ from it. (Before the engine's hybrid sign tested folds at a
+/// shared corner it was wrong at 42 nodes up to 5.9 cm inside the walk and squat poses'
+/// self-intersections, where this count is right: docs/architecture.md.)
 const NODE_SIGN_TOLERANCE: f32 = 1e-4;
 
 #[test]
@@ -221,7 +222,7 @@ fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
         let (mut near_worst, mut near) = (0f32, 0usize);
         let mut band_errors = Vec::new();
         let (mut flipped, mut flipped_farthest, mut inside) = (0usize, 0f32, 0usize);
-        let mut engine_wrong = 0usize;
+        let mut differ_off_surface = 0usize;
         let frame = SdfGrid::frame(bodies.bounds[0], 0.15, &spec).unwrap();
         let mesh = avatargen_geometry::TriMesh {
             positions: bodies.vertices[0].clone(),
@@ -242,7 +243,7 @@ fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
                     *x < 0.0,
                     "{name}: node {p:?}: ours {x}, winding {w}"
                 );
-                engine_wrong += 1;
+                differ_off_surface += 1;
             }
             let (mx, my) = (x.abs(), y.abs());
             if my <= reach {
@@ -283,7 +284,11 @@ fn grid_nodes_from_tensor_operations_match_the_engines_in_several_poses() {
             mean < 0.1e-3 && p99 < 1e-3 && worst < 2.5e-3,
             "{name}: flooding error"
         );
-        eprintln!("{name}: {engine_wrong} nodes farther than {NODE_SIGN_TOLERANCE} m where the engine's sign is not the exact winding number's (ours is)");
+        eprintln!("{name}: {differ_off_surface} nodes farther than {NODE_SIGN_TOLERANCE} m where the signs differ");
+        assert_eq!(
+            differ_off_surface, 0,
+            "{name}: signs differ off the surface"
+        );
         assert!(inside > a.len() / 50, "{name}: {inside} nodes inside");
     }
 }

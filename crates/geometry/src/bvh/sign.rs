@@ -24,7 +24,7 @@
 //!   on `t` computes (winding number at `t`'s centroid without `t`, minus 1/2) and caches.
 //!   The query's own winding number is only evaluated where this argument does not hold:
 //!   the closest feature touches a triangle that crosses or touches a non-neighbouring
-//!   triangle, a boundary or non-manifold edge or vertex, or a centroid value that is not
+//!   triangle or meets a corner neighbour beyond their shared corner (a fold at a joint), a boundary or non-manifold edge or vertex, or a centroid value that is not
 //!   near a half integer (an open mesh). The result equals `WindingNumber`'s sign but
 //!   costs about as much as `PseudoNormal` once the cache is warm. Filling the cache
 //!   costs a crossing test per touched triangle and a winding number per patch: an
@@ -44,7 +44,7 @@ use std::sync::atomic::{AtomicI32, Ordering};
 use std::sync::OnceLock;
 
 use super::topology::NO_TRIANGLE;
-use super::triangle::triangles_cross;
+use super::triangle::{triangles_cross, triangles_cross_beyond_corner};
 use super::winding::DEFAULT_BETA;
 use super::{validate_bound, Bvh, ClosestPoint, Feature};
 use crate::error::GeometryError;
@@ -391,7 +391,8 @@ impl Bvh {
     }
 
     /// True when triangle `t` (at leaf `position`) crosses or touches a triangle that
-    /// shares none of its vertices.
+    /// shares none of its vertices, or meets one that shares a single corner anywhere
+    /// but at that corner.
     fn crosses_another_triangle(&self, t: u32, position: usize) -> bool {
         let own = self.corners[position];
         let own_vertices = self.topology.triangle(t);
@@ -403,10 +404,20 @@ impl Bvh {
                 return;
             }
             let other_vertices = self.topology.triangle(self.id(other));
-            if other_vertices.iter().any(|v| own_vertices.contains(v)) {
-                return;
-            }
-            crosses = triangles_cross(own, self.corners[other]);
+            let shared: Vec<(usize, usize)> = (0..3)
+                .filter_map(|i| {
+                    let j = other_vertices.iter().position(|&v| v == own_vertices[i])?;
+                    Some((i, j))
+                })
+                .collect();
+            crosses = match shared.as_slice() {
+                [] => triangles_cross(own, self.corners[other]),
+                // A neighbour around one corner can still fold through this triangle
+                // (a joint's skin pinched by the pose); an edge neighbour meets it only
+                // along the shared edge.
+                [(i, j)] => triangles_cross_beyond_corner(own, *i, self.corners[other], *j),
+                _ => false,
+            };
         });
         crosses
     }

@@ -222,11 +222,43 @@ pub fn triangles_cross(first: [Vec3; 3], second: [Vec3; 3]) -> bool {
     })
 }
 
+/// True when two triangles that share exactly the corner `first[i]` == `second[j]` meet
+/// anywhere else: a fold of the surface at that vertex. Their intersection, a segment
+/// from the shared corner, ends where an edge of one crosses the other; the edges through
+/// the shared corner meet the other triangle's plane only there (unless coplanar), so
+/// the two opposite edges decide.
+pub fn triangles_cross_beyond_corner(
+    first: [Vec3; 3],
+    i: usize,
+    second: [Vec3; 3],
+    j: usize,
+) -> bool {
+    let s = first.map(widen);
+    let t = second.map(widen);
+    segment_meets_triangle(s[(i + 1) % 3], s[(i + 2) % 3], t)
+        || segment_meets_triangle(t[(j + 1) % 3], t[(j + 2) % 3], s)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     const T: [Vec3; 3] = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+
+    #[test]
+    fn a_fold_at_a_shared_corner_crosses_a_fan_does_not() {
+        // Both share the corner (0, 0, 0) of T.
+        let beside = [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.5, 0.0]];
+        assert!(!triangles_cross_beyond_corner(T, 0, beside, 0));
+        let above = [[0.0, 0.0, 0.0], [0.5, 0.5, 1.0], [0.2, 0.6, 1.0]];
+        assert!(!triangles_cross_beyond_corner(T, 0, above, 0));
+        // Folded through T's interior: its far edge passes below the plane of T.
+        let folded = [[0.0, 0.0, 0.0], [0.3, 0.3, -0.5], [0.3, 0.3, 0.5]];
+        assert!(triangles_cross_beyond_corner(T, 0, folded, 0));
+        // The same fold seen with the corners in another order.
+        let rotated = [folded[1], folded[2], folded[0]];
+        assert!(triangles_cross_beyond_corner(T, 0, rotated, 2));
+    }
 
     #[test]
     fn closest_point_regions() {
