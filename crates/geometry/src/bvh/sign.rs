@@ -24,7 +24,8 @@
 //!   on `t` computes (winding number at `t`'s centroid without `t`, minus 1/2) and caches.
 //!   The query's own winding number is only evaluated where this argument does not hold:
 //!   the closest feature touches a triangle that crosses or touches a non-neighbouring
-//!   triangle or meets a corner neighbour beyond their shared corner (a fold at a joint), a boundary or non-manifold edge or vertex, or a centroid value that is not
+//!   triangle or meets a corner neighbour beyond their shared corner (a fold at a
+//!   joint), a boundary or non-manifold edge or vertex, or a centroid value that is not
 //!   near a half integer (an open mesh). The result equals `WindingNumber`'s sign but
 //!   costs about as much as `PseudoNormal` once the cache is warm. Filling the cache
 //!   costs a crossing test per touched triangle and a winding number per patch: an
