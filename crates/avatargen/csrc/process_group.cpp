@@ -13,19 +13,62 @@
 #endif
 
 #include <chrono>
+#include <condition_variable>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
 #include <exception>
+#include <memory>
+#include <mutex>
 #include <string>
+#include <thread>
 #include <vector>
 
 namespace {
+
+// A counter in the store that a thread of each rank raises every `period`: a rank whose
+// counter stands still is stopped or frozen as a whole, whatever collective it last
+// entered. (TCPStore serialises its client's calls, so the thread shares the client.)
+class Heartbeat {
+ public:
+  Heartbeat(c10::intrusive_ptr<c10d::Store> store, int rank, std::chrono::milliseconds period)
+      : thread_([this, store, rank, period] {
+          std::string key = "avatargen/alive/" + std::to_string(rank);
+          std::unique_lock<std::mutex> lock(mutex_);
+          while (!stopping_) {
+            lock.unlock();
+            try {
+              store->add(key, 1);
+            } catch (...) {
+              // The store is gone (rank 0 ended): nobody is left to read the beats.
+              return;
+            }
+            lock.lock();
+            wake_.wait_for(lock, period, [this] { return stopping_; });
+          }
+        }) {}
+
+  ~Heartbeat() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      stopping_ = true;
+    }
+    wake_.notify_all();
+    thread_.join();
+  }
+
+ private:
+  std::mutex mutex_;
+  std::condition_variable wake_;
+  bool stopping_ = false;
+  std::thread thread_;  // last: it starts once the members it uses exist
+};
 
 struct Group {
   c10::intrusive_ptr<c10d::Store> store;
   c10::intrusive_ptr<c10d::Backend> backend;
   std::chrono::milliseconds timeout;
+  std::unique_ptr<Heartbeat> heartbeat;
 };
 
 void write_error(char* error, size_t capacity, const std::string& message) {
@@ -84,9 +127,11 @@ int avatargen_pg_has_nccl() {
 }
 
 // A process group of `world` ranks meeting at master:port (rank 0 serves the store).
-// `backend` is "gloo" or "nccl". Returns null and writes `error` on failure.
+// `backend` is "gloo" or "nccl". From here on the rank beats every `heartbeat_ms` in
+// the key "avatargen/alive/<rank>". Returns null and writes `error` on failure.
 void* avatargen_pg_create(const char* backend, const char* master, int port, int rank,
-                          int world, int64_t timeout_ms, char* error, size_t capacity) {
+                          int world, int64_t timeout_ms, int64_t heartbeat_ms, char* error,
+                          size_t capacity) {
   Group* created = nullptr;
   int status = guarded(error, capacity, [&] {
     std::string which(backend);
@@ -117,7 +162,9 @@ void* avatargen_pg_create(const char* backend, const char* master, int port, int
     } else {
       throw std::runtime_error("unknown backend `" + which + "` (gloo or nccl)");
     }
-    created = new Group{store, group, timeout};
+    auto heartbeat =
+        std::make_unique<Heartbeat>(store, rank, std::chrono::milliseconds(heartbeat_ms));
+    created = new Group{store, group, timeout, std::move(heartbeat)};
   });
   return status == 0 ? created : nullptr;
 }

@@ -323,7 +323,7 @@ fn a_hung_worker_ends_the_job_after_the_collective_timeout_naming_its_rank() {
     assert!(
         stderr.contains("rank 0 of 2: ")
             && stderr.contains("failed within the 5 s collective timeout")
-            && stderr.contains("not there: rank 1 (stopped before it"),
+            && stderr.contains("not answering: rank 1 (no sign of life in"),
         "{stderr}"
     );
     assert!(stderr.contains("rank 0 of 2 (process"), "{stderr}");

@@ -13,6 +13,7 @@ extern "C" {
         rank: c_int,
         world: c_int,
         timeout_ms: i64,
+        heartbeat_ms: i64,
         error: *mut c_char,
         capacity: usize,
     ) -> *mut c_void;

@@ -12,6 +12,14 @@ use tch::{Device, Tensor};
 /// Room for c10d's error messages (they carry a C++ backtrace; the first lines matter).
 const ERROR_CAPACITY: usize = 4096;
 
+/// How often each rank's shim raises its heartbeat counter in the store.
+const HEARTBEAT: Duration = Duration::from_millis(500);
+
+/// How long a failed collective watches the other ranks' heartbeats before naming those
+/// whose counter stood still: several beats, so that a rank slowed by a loaded machine
+/// is not mistaken for a stopped one.
+const HEARTBEAT_WATCH: Duration = Duration::from_millis(2500);
+
 /// Which c10d backend carries the collectives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
@@ -121,6 +129,7 @@ impl ProcessGroup {
                 at.rank as i32,
                 at.world_size as i32,
                 at.timeout.as_millis() as i64,
+                HEARTBEAT.as_millis() as i64,
                 error.as_mut_ptr(),
                 ERROR_CAPACITY,
             )
@@ -236,9 +245,9 @@ impl ProcessGroup {
         Ok(())
     }
 
-    /// The (collective, step) `rank` last published, if the store still answers.
-    fn progress_of(&self, rank: usize) -> Option<(u64, u64)> {
-        let key = CString::new(format!("avatargen/progress/{rank}")).ok()?;
+    /// The value of `key` in the job's store, if it is set and the store still answers.
+    fn store_value(&self, key: &str) -> Option<String> {
+        let key = CString::new(key).ok()?;
         let mut value = vec![0 as c_char; 64];
         let mut error = vec![0 as c_char; ERROR_CAPACITY];
         // SAFETY: live group; buffers have the capacities passed.
@@ -252,17 +261,27 @@ impl ProcessGroup {
                 ERROR_CAPACITY,
             )
         };
-        if found != 1 {
-            return None;
-        }
-        let text = message_of(&value);
+        (found == 1).then(|| message_of(&value))
+    }
+
+    /// The (collective, step) `rank` last published.
+    fn progress_of(&self, rank: usize) -> Option<(u64, u64)> {
+        let text = self.store_value(&format!("avatargen/progress/{rank}"))?;
         let (collective, step) = text.split_once(' ')?;
         Some((collective.parse().ok()?, step.parse().ok()?))
     }
 
+    /// `rank`'s heartbeat count (raised by a thread of its shim every [`HEARTBEAT`]).
+    fn heartbeats_of(&self, rank: usize) -> Option<u64> {
+        self.store_value(&format!("avatargen/alive/{rank}"))?
+            .parse()
+            .ok()
+    }
+
     /// The sentence for a failed collective: this rank, the operation, c10d's reason,
-    /// and the ranks that never entered this collective (those that died or hang), as
-    /// far as the job's store (served by rank 0) still answers.
+    /// and, as far as the job's store (served by rank 0) still answers, the ranks to
+    /// blame: those whose heartbeat stands still (stopped or frozen, wherever they are)
+    /// and those that never entered this collective.
     fn failure(&self, what: &str, reason: &str) -> String {
         let own = self.collectives.get();
         let mut text = format!(
@@ -272,16 +291,34 @@ impl ProcessGroup {
             self.step.get(),
             self.timeout.as_secs()
         );
-        let behind: Vec<String> = (0..self.world_size)
-            .filter(|&r| r != self.rank)
-            .filter_map(|r| match self.progress_of(r) {
-                Some((c, _)) if c >= own => None,
-                Some((c, step)) => Some(format!(
-                    "rank {r} (stopped before it, at collective {c}, step {step})"
+        let others: Vec<usize> = (0..self.world_size).filter(|&r| r != self.rank).collect();
+        let before: Vec<Option<u64>> = others.iter().map(|&r| self.heartbeats_of(r)).collect();
+        if before.iter().any(Option::is_some) {
+            std::thread::sleep(HEARTBEAT_WATCH);
+        }
+        let mut silent = Vec::new();
+        let mut behind = Vec::new();
+        for (&r, beats) in others.iter().zip(before) {
+            let progress = self.progress_of(r);
+            let last = match progress {
+                Some((c, step)) => format!("at collective {c}, step {step}"),
+                None => "its progress unread".to_string(),
+            };
+            match (beats, self.heartbeats_of(r)) {
+                (Some(b), Some(a)) if a == b => silent.push(format!(
+                    "rank {r} (no sign of life in {:.1} s: stopped or frozen, last {last})",
+                    HEARTBEAT_WATCH.as_secs_f64()
                 )),
-                None => Some(format!("rank {r} (its progress cannot be read)")),
-            })
-            .collect();
+                _ => match progress {
+                    Some((c, _)) if c >= own => {}
+                    Some(_) => behind.push(format!("rank {r} (stopped before it, {last})")),
+                    None => behind.push(format!("rank {r} (its progress cannot be read)")),
+                },
+            }
+        }
+        if !silent.is_empty() {
+            text.push_str(&format!("; not answering: {}", silent.join(", ")));
+        }
         if !behind.is_empty() {
             text.push_str(&format!("; not there: {}", behind.join(", ")));
         }
