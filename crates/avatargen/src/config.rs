@@ -194,10 +194,33 @@ pub struct LossConfig {
     /// shared opacity, over that of the latents) are pushed no further apart.
     #[serde(default = "default_appearance_diversity_cap")]
     pub appearance_diversity_cap: f64,
+    /// EG3D's blur of the images the dual discriminator judges: the final images, real
+    /// and fake, pass a Gaussian of this standard deviation (pixels of the final image)
+    /// that fades linearly to none at `blur_fade_kimg`, so that early on the
+    /// discriminator cannot win on detail the generator has no way to make yet. The raw
+    /// renders and the face discriminator's crops are never blurred. 0: no blur (the
+    /// paper is silent; absent in older configs).
+    #[serde(default)]
+    pub blur_sigma: f64,
+    /// Thousands of images over which `blur_sigma` fades to 0.
+    #[serde(default)]
+    pub blur_fade_kimg: f64,
 }
 
 fn default_appearance_diversity_cap() -> f64 {
     0.1
+}
+
+impl LossConfig {
+    /// The discriminator's blur after `kimg` thousand images: `blur_sigma` fading
+    /// linearly to 0 at `blur_fade_kimg`.
+    pub fn blur_sigma_at(&self, kimg: f64) -> f64 {
+        if self.blur_fade_kimg > 0.0 {
+            self.blur_sigma * (1.0 - kimg / self.blur_fade_kimg).max(0.0)
+        } else {
+            0.0
+        }
+    }
 }
 
 /// Optimisation and discriminator settings (paper appendix; EG3D where it is silent).
@@ -377,6 +400,8 @@ impl Config {
                 prior_kappa: 0.01,
                 appearance_diversity: 0.0,
                 appearance_diversity_cap: default_appearance_diversity_cap(),
+                blur_sigma: 0.0,
+                blur_fade_kimg: 0.0,
             },
             train: TrainConfig {
                 batch_size: 16,
@@ -574,7 +599,7 @@ impl Config {
             }
         }
         // (name, value, lowest, highest, whether the lowest itself is allowed)
-        let reals: [(&str, f64, f64, f64, bool); 24] = [
+        let reals: [(&str, f64, f64, f64, bool); 26] = [
             (
                 "generator.mapping_lr_multiplier",
                 g.mapping_lr_multiplier,
@@ -646,6 +671,8 @@ impl Config {
                 1e6,
                 false,
             ),
+            ("loss.blur_sigma", l.blur_sigma, 0.0, 1e3, true),
+            ("loss.blur_fade_kimg", l.blur_fade_kimg, 0.0, 1e9, true),
             (
                 "train.ema_rampup",
                 t.ema_rampup.unwrap_or(1.0),
@@ -744,6 +771,12 @@ impl Config {
         }
         if !(l.appearance_diversity_cap > 0.0 && l.appearance_diversity_cap.is_finite()) {
             return Err("loss.appearance_diversity_cap must be a finite number > 0".into());
+        }
+        if l.blur_sigma > 0.0 && l.blur_fade_kimg <= 0.0 {
+            return Err(
+                "loss.blur_sigma > 0 needs loss.blur_fade_kimg > 0 (the kimg over which it fades)"
+                    .into(),
+            );
         }
         if let Some(r) = t.ema_rampup {
             if r.is_nan() || r <= 0.0 {
@@ -968,6 +1001,8 @@ mod tests {
             ("train", "mbstd_channels"),
             ("loss", "appearance_diversity"),
             ("loss", "appearance_diversity_cap"),
+            ("loss", "blur_sigma"),
+            ("loss", "blur_fade_kimg"),
             ("generator", "superres_noise"),
         ] {
             value[section].as_object_mut().unwrap().remove(key).unwrap();

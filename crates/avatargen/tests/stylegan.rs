@@ -7,7 +7,8 @@ use avatargen::stylegan::modulated::{
     modulated_conv2d, modulated_conv2d_batched, modulated_conv2d_grouped, Modulation,
 };
 use avatargen::stylegan::upfirdn::{
-    conv2d_resample, downsample2d, normalised, upfirdn2d, upsample2d, FIR_TAPS,
+    conv2d_resample, downsample2d, gaussian_blur, gaussian_taps, normalised, upfirdn2d, upsample2d,
+    FIR_TAPS,
 };
 use avatargen::stylegan::*;
 use tch::{nn, Device, Kind, Tensor};
@@ -113,6 +114,58 @@ fn upfirdn2d_matches_direct_loops() {
             }
         }
     }
+}
+
+#[test]
+fn gaussian_blur_is_the_reflected_2d_convolution_with_gaussian_weights() {
+    // The taps by hand: σ = 1 reaches ⌊3σ⌋ = 3 pixels, weights exp(−x²/2).
+    let taps = gaussian_taps(1.0);
+    let raw: Vec<f64> = (-3..=3)
+        .map(|x: i32| (-(x * x) as f64 / 2.0).exp())
+        .collect();
+    let sum: f64 = raw.iter().sum();
+    assert_eq!(taps.len(), 7);
+    for (t, r) in taps.iter().zip(&raw) {
+        assert!((t - r / sum).abs() < 1e-12);
+    }
+    assert_eq!(gaussian_taps(0.0), vec![1.0]);
+    assert_eq!(gaussian_taps(0.3), vec![1.0]);
+
+    // Against the definition: out(y, x) = Σ w(i) w(j) in(reflect(y + i), reflect(x + j)).
+    let (h, w, sigma) = (9usize, 7usize, 1.3);
+    let x = Tensor::randn([2, 3, h as i64, w as i64], (Kind::Float, Device::Cpu));
+    let got = to_vec(&gaussian_blur(&x, sigma));
+    let input = to_vec(&x);
+    let taps = gaussian_taps(sigma);
+    let r = (taps.len() / 2) as i64;
+    let reflect = |i: i64, n: usize| {
+        let n = n as i64;
+        let i = if i < 0 { -i } else { i };
+        (if i >= n { 2 * (n - 1) - i } else { i }) as usize
+    };
+    for plane in 0..6 {
+        for yy in 0..h {
+            for xx in 0..w {
+                let mut acc = 0.0;
+                for (a, wa) in taps.iter().enumerate() {
+                    for (b, wb) in taps.iter().enumerate() {
+                        let sy = reflect(yy as i64 + a as i64 - r, h);
+                        let sx = reflect(xx as i64 + b as i64 - r, w);
+                        acc += wa * wb * input[plane * h * w + sy * w + sx] as f64;
+                    }
+                }
+                let g = got[plane * h * w + yy * w + xx] as f64;
+                assert!((g - acc).abs() < 1e-5, "{g} vs {acc} at {plane} {yy} {xx}");
+            }
+        }
+    }
+
+    // A uniform image stays uniform to its border; σ = 0 is the identity; a radius past
+    // the image is cut to fit rather than failing.
+    let flat = Tensor::full([1, 3, 8, 8], 0.7, (Kind::Float, Device::Cpu));
+    assert!(max_abs_diff(&gaussian_blur(&flat, 2.0), &flat) < 1e-6);
+    assert!(gaussian_blur(&x, 0.0).equal(&x));
+    assert_eq!(gaussian_blur(&x, 10.0).size(), x.size());
 }
 
 #[test]

@@ -140,6 +140,38 @@ fn alpha_trains_unless_it_is_fixed() {
 }
 
 #[test]
+fn the_discriminators_blur_changes_what_it_judges_not_what_is_rendered_and_fades() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let rows = |sigma: f64| {
+        let out = dir.path().join(format!("run_{sigma}"));
+        let mut options = micro_run(&data, &out, 4, false);
+        options.config.loss.blur_sigma = sigma;
+        // 4 images a step: σ, σ/2, then none from the third step on.
+        options.config.loss.blur_fade_kimg = 0.008;
+        run(&options).unwrap();
+        read_metrics(&out)
+    };
+    let (sharp, blurred) = (rows(0.0), rows(1.5));
+    let values = |rows: &[serde_json::Value], key: &str| -> Vec<f64> {
+        rows.iter().map(|m| m[key].as_f64().unwrap()).collect()
+    };
+    assert_eq!(values(&blurred, "blur_sigma"), [1.5, 0.75, 0.0, 0.0]);
+    assert_eq!(values(&sharp, "blur_sigma"), [0.0; 4]);
+    // The first step renders the same fakes from the same weights either way: the
+    // regularisers of its samples agree, while both discriminators' verdicts differ.
+    assert_eq!(sharp[0]["eikonal"], blurred[0]["eikonal"]);
+    assert_eq!(sharp[0]["prior"], blurred[0]["prior"]);
+    for key in ["adversarial_g", "discriminator", "real_logit"] {
+        assert_ne!(sharp[0][key], blurred[0][key], "{key}");
+    }
+    // R1 (every fourth step, so on the first) goes through the blur and stays finite.
+    assert!(blurred[0]["r1"].as_f64().unwrap().is_finite());
+    assert!(blurred[0]["r1"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
 fn resume_reproduces_the_continuous_run() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();

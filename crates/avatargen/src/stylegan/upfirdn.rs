@@ -253,6 +253,43 @@ pub fn conv2d_resample_bias(
     )
 }
 
+/// The taps of a Gaussian of standard deviation `sigma` pixels out to ⌊3σ⌋ on each
+/// side, summing to one; a single tap of 1 (the identity) when that radius is 0.
+pub fn gaussian_taps(sigma: f64) -> Vec<f64> {
+    let radius = if sigma.is_finite() && sigma > 0.0 {
+        (3.0 * sigma).floor() as i64
+    } else {
+        0
+    };
+    if radius == 0 {
+        return vec![1.0];
+    }
+    let taps: Vec<f64> = (-radius..=radius)
+        .map(|x| (-(x as f64).powi(2) / (2.0 * sigma * sigma)).exp())
+        .collect();
+    normalised(&taps)
+}
+
+/// `x` (NCHW) blurred along both axes by a Gaussian of standard deviation `sigma`
+/// pixels, its edges reflected so that a uniform background stays uniform up to the
+/// border. The radius is capped below the image's size (a reflection needs it).
+/// Differentiable twice, as R1 through it needs.
+pub fn gaussian_blur(x: &Tensor, sigma: f64) -> Tensor {
+    let (_, _, h, w) = x.size4().expect("gaussian_blur expects an NCHW tensor");
+    let mut taps = gaussian_taps(sigma);
+    let cap = (h.min(w) - 1).max(0) as usize;
+    if taps.len() / 2 > cap {
+        let cut = taps.len() / 2 - cap;
+        taps = normalised(&taps[cut..taps.len() - cut]);
+    }
+    let radius = (taps.len() / 2) as i64;
+    if radius == 0 {
+        return x.shallow_clone();
+    }
+    let padded = x.reflection_pad2d([radius, radius, radius, radius]);
+    upfirdn2d(&padded, &taps, 1, 1, [0; 4], 1.0)
+}
+
 /// Bilinear resize (half-pixel centres) that low-pass filters when it shrinks, like
 /// `F.interpolate(..., mode="bilinear", antialias=True)`; identity when sizes match.
 pub fn resize_bilinear_aa(x: &Tensor, size: i64) -> Tensor {

@@ -1,7 +1,8 @@
 //! One training step in named phases, as EG3D's `loss.py`:
 //!
 //! 1. [`generator_main`]: the non-saturating adversarial loss of the fakes, through the
-//!    dual and the face discriminator;
+//!    dual and the face discriminator (the dual one's final image blurred early in
+//!    training when `loss.blur_sigma` is set, reals alike in phase 3);
 //! 2. [`generator_regularisation`]: eikonal, minimal surface, deformation and body-SDF
 //!    prior on the samples of the same forward pass, weighted by `LossConfig`, and the
 //!    appearance-diversity term on pairs of seeds at one label when its weight is set;
@@ -21,7 +22,7 @@ use crate::discriminator::{
 };
 use crate::model::{GenerateOptions, GeneratorInput, GeneratorOutput};
 use crate::rendering::SampleData;
-use crate::stylegan::upfirdn::resize_bilinear_aa;
+use crate::stylegan::upfirdn::{gaussian_blur, resize_bilinear_aa};
 use crate::timing::{stage, Stage};
 use anyhow::{bail, Context, Result};
 use std::time::Instant;
@@ -47,6 +48,9 @@ pub struct StepMetrics {
     pub real_logit: f64,
     pub fake_logit: f64,
     pub alpha: f64,
+    /// The discriminator's blur this step (pixels; 0 when off or faded out).
+    #[serde(default)]
+    pub blur_sigma: f64,
     pub sec_per_kimg: f64,
     /// Wall-clock seconds of the generator's half of the step (forward, losses,
     /// backward, update) and of the discriminator's (with R1 when it ran).
@@ -68,6 +72,9 @@ pub struct StepBatch {
     pub fake: FakeLabels,
     /// Neural rendering resolution of this step.
     pub neural_resolution: i64,
+    /// The blur of the final images the dual discriminator judges this step
+    /// (`LossConfig::blur_sigma_at`), pixels; 0 for none.
+    pub blur_sigma: f64,
 }
 
 /// The fakes' labels: the reals' own, sample for sample, or, with the
@@ -129,9 +136,11 @@ fn face_logits(face: &Discriminator, image: &Tensor, heads: &Tensor, c: &Tensor)
 /// Phase 1: −log D(G(z)) summed over the discriminators, for the generator's update.
 pub fn generator_main(d: &Discriminators, batch: &StepBatch, out: &GeneratorOutput) -> Tensor {
     let fake = &batch.fake;
-    let logits = d
-        .image
-        .forward_dual(&out.image, &out.raw_rgb, &fake.condition);
+    let logits = d.image.forward_dual(
+        &gaussian_blur(&out.image, batch.blur_sigma),
+        &out.raw_rgb,
+        &fake.condition,
+    );
     let mut adversarial = losses::generator_adversarial(&logits);
     if let Some(face) = &d.face {
         adversarial += losses::generator_adversarial(&face_logits(
@@ -200,12 +209,15 @@ pub fn discriminator_main(
     let fake_raw = out.raw_rgb.detach();
     let real_image = batch.real.detach().set_requires_grad(with_r1);
     let real_raw = resize_bilinear_aa(&real_image, batch.neural_resolution);
+    // R1 differentiates with respect to the unblurred real, through the blur.
+    let blur = |image: &Tensor| gaussian_blur(image, batch.blur_sigma);
     let fake_logits = d
         .image
-        .forward_dual(&fake_image, &fake_raw, &batch.fake.condition);
-    let real_logits = d
-        .image
-        .forward(&dual_input(&real_image, &real_raw), &batch.real_condition);
+        .forward_dual(&blur(&fake_image), &fake_raw, &batch.fake.condition);
+    let real_logits = d.image.forward(
+        &dual_input(&blur(&real_image), &real_raw),
+        &batch.real_condition,
+    );
     let mut loss = losses::discriminator_adversarial(&real_logits, &fake_logits);
     let mut real_logit_sum = real_logits.sum(Kind::Float);
     let mut real_inputs = vec![real_image.shallow_clone()];
@@ -315,6 +327,7 @@ impl Trainer {
             real_heads: heads,
             fake,
             neural_resolution: self.neural_resolution(),
+            blur_sigma: cfg.loss.blur_sigma_at(self.images_seen as f64 / 1000.0),
         }
     }
 
@@ -495,6 +508,7 @@ impl Trainer {
             real_logit: d_values[2],
             fake_logit: d_values[3],
             alpha: self.generator.field.alpha().double_value(&[0]),
+            blur_sigma: batch.blur_sigma,
             sec_per_kimg: 0.0,
             seconds_generator,
             seconds_discriminator,
@@ -538,6 +552,37 @@ mod tests {
         trainer.config.train.swap_probability = 0.0;
         let batch = trainer.step_batch(&images, &cameras, &bodies, None);
         assert!(batch.fake.conditioning_cameras.equal(&cameras));
+    }
+
+    #[test]
+    fn the_discriminators_blur_fades_linearly_to_none() {
+        let mut config = Config::tiny();
+        config.loss.blur_sigma = 2.0;
+        config.loss.blur_fade_kimg = 4.0;
+        config.validate().unwrap();
+        let mut trainer = Trainer::new(&config, 0, Device::Cpu).unwrap();
+        let (images, cameras, bodies) = labels(2);
+        for (seen, sigma) in [
+            (0u64, 2.0),
+            (1000, 1.5),
+            (3000, 0.5),
+            (4000, 0.0),
+            (9000, 0.0),
+        ] {
+            trainer.images_seen = seen;
+            let batch = trainer.step_batch(&images, &cameras, &bodies, None);
+            assert!(
+                (batch.blur_sigma - sigma).abs() < 1e-12,
+                "{seen}: {}",
+                batch.blur_sigma
+            );
+        }
+        // A blur with nothing to fade it would never end: refused, naming both fields.
+        config.loss.blur_fade_kimg = 0.0;
+        let error = config.validate().unwrap_err();
+        assert!(error.contains("loss.blur_sigma") && error.contains("loss.blur_fade_kimg"));
+        config.loss.blur_sigma = 0.0;
+        config.validate().unwrap();
     }
 
     #[test]
