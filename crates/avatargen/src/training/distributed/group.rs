@@ -82,6 +82,9 @@ pub struct ProcessGroup {
     /// stopped advancing (died or hang) can be named.
     collectives: Cell<u64>,
     step: Cell<u64>,
+    /// Set once a read of the store has failed: each read of a store whose server
+    /// (rank 0) is frozen waits out the whole timeout, so a failure's diagnosis asks once.
+    store_failed: Cell<bool>,
 }
 
 /// First line of a c10d message: the rest is a C++ backtrace.
@@ -155,6 +158,7 @@ impl ProcessGroup {
             timeout: at.timeout,
             collectives: Cell::new(0),
             step: Cell::new(0),
+            store_failed: Cell::new(false),
         })
     }
 
@@ -247,6 +251,9 @@ impl ProcessGroup {
 
     /// The value of `key` in the job's store, if it is set and the store still answers.
     fn store_value(&self, key: &str) -> Option<String> {
+        if self.store_failed.get() {
+            return None;
+        }
         let key = CString::new(key).ok()?;
         let mut value = vec![0 as c_char; 64];
         let mut error = vec![0 as c_char; ERROR_CAPACITY];
@@ -261,6 +268,9 @@ impl ProcessGroup {
                 ERROR_CAPACITY,
             )
         };
+        if found < 0 {
+            self.store_failed.set(true);
+        }
         (found == 1).then(|| message_of(&value))
     }
 
