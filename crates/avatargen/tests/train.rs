@@ -59,6 +59,22 @@ fn micro_run(data: &Path, out: &Path, steps: usize, resume: bool) -> TrainOption
     }
 }
 
+/// A fresh micro-config run of `steps` steps into `dir/name` with the config edited by
+/// `edit`; its logged rows.
+fn edited_micro_run(
+    data: &Path,
+    dir: &Path,
+    name: &str,
+    steps: usize,
+    edit: impl FnOnce(&mut Config),
+) -> Vec<serde_json::Value> {
+    let out = dir.join(name);
+    let mut options = micro_run(data, &out, steps, false);
+    edit(&mut options.config);
+    run(&options).unwrap();
+    read_metrics(&out)
+}
+
 #[test]
 fn twenty_steps_stay_finite_and_the_discriminator_learns() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
@@ -122,14 +138,12 @@ fn alpha_trains_unless_it_is_fixed() {
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
     let alphas = |learnable: bool| {
-        let out = dir.path().join(format!("run_{learnable}"));
-        let mut options = micro_run(&data, &out, 3, false);
-        options.config.generator.alpha_learnable = learnable;
-        run(&options).unwrap();
-        read_metrics(&out)
-            .iter()
-            .map(|m| m["alpha"].as_f64().unwrap())
-            .collect::<Vec<_>>()
+        edited_micro_run(&data, dir.path(), &format!("run_{learnable}"), 3, |c| {
+            c.generator.alpha_learnable = learnable
+        })
+        .iter()
+        .map(|m| m["alpha"].as_f64().unwrap())
+        .collect::<Vec<_>>()
     };
     let init = Config::micro().generator.alpha_init;
     // The logged α is the one the step rendered with, in float32.
@@ -145,13 +159,11 @@ fn the_discriminators_blur_changes_what_it_judges_not_what_is_rendered_and_fades
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
     let rows = |sigma: f64| {
-        let out = dir.path().join(format!("run_{sigma}"));
-        let mut options = micro_run(&data, &out, 4, false);
-        options.config.loss.blur_sigma = sigma;
-        // 4 images a step: σ, σ/2, then none from the third step on.
-        options.config.loss.blur_fade_kimg = 0.008;
-        run(&options).unwrap();
-        read_metrics(&out)
+        edited_micro_run(&data, dir.path(), &format!("run_{sigma}"), 4, |c| {
+            c.loss.blur_sigma = sigma;
+            // 4 images a step: σ, σ/2, then none from the third step on.
+            c.loss.blur_fade_kimg = 0.008;
+        })
     };
     let (sharp, blurred) = (rows(0.0), rows(1.5));
     let values = |rows: &[serde_json::Value], key: &str| -> Vec<f64> {
