@@ -26,42 +26,128 @@
 
 namespace {
 
+// TCPStore's client calls wait on the server's reply with no timeout of their own (only
+// `wait` has one), and hold the client's lock while they wait. When rank 0, which serves
+// the store, is stopped or frozen, any call may therefore block for good. So the two
+// things that talk to the store while a job may be failing, the heartbeat and the
+// diagnosis of a failed collective, each have their own client (`clone()`), never the
+// one the process group uses, and neither is ever waited on without a bound: a thread
+// still blocked when its bound passes is left behind (detached), owning everything it
+// touches, and ends with the process.
+
 // A counter in the store that a thread of each rank raises every `period`: a rank whose
 // counter stands still is stopped or frozen as a whole, whatever collective it last
-// entered. (TCPStore serialises its client's calls, so the thread shares the client.)
+// entered.
 class Heartbeat {
  public:
-  Heartbeat(c10::intrusive_ptr<c10d::Store> store, int rank, std::chrono::milliseconds period)
-      : thread_([this, store, rank, period] {
-          std::string key = "avatargen/alive/" + std::to_string(rank);
-          std::unique_lock<std::mutex> lock(mutex_);
-          while (!stopping_) {
-            lock.unlock();
-            try {
-              store->add(key, 1);
-            } catch (...) {
-              // The store is gone (rank 0 ended): nobody is left to read the beats.
-              return;
-            }
-            lock.lock();
-            wake_.wait_for(lock, period, [this] { return stopping_; });
-          }
-        }) {}
+  Heartbeat(c10::intrusive_ptr<c10d::Store> own_client, int rank, std::chrono::milliseconds period)
+      : state_(std::make_shared<State>()), period_(period) {
+    std::thread([state = state_, store = std::move(own_client), rank, period] {
+      std::string key = "avatargen/alive/" + std::to_string(rank);
+      std::unique_lock<std::mutex> lock(state->mutex);
+      while (!state->stopping) {
+        lock.unlock();
+        bool answered = true;
+        try {
+          store->add(key, 1);
+        } catch (...) {
+          // The store is gone (rank 0 ended): nobody is left to read the beats.
+          answered = false;
+        }
+        lock.lock();
+        if (!answered) {
+          break;
+        }
+        state->wake.wait_for(lock, period, [&] { return state->stopping; });
+      }
+      state->ended = true;
+      state->wake.notify_all();
+    }).detach();
+  }
 
+  // Stops the beat; waits for it a few periods at most (a beat blocked on a frozen
+  // store never returns, and the thread then ends with the process).
   ~Heartbeat() {
-    {
-      std::lock_guard<std::mutex> lock(mutex_);
-      stopping_ = true;
-    }
-    wake_.notify_all();
-    thread_.join();
+    std::unique_lock<std::mutex> lock(state_->mutex);
+    state_->stopping = true;
+    state_->wake.notify_all();
+    state_->wake.wait_for(lock, 4 * period_, [&] { return state_->ended; });
   }
 
  private:
-  std::mutex mutex_;
-  std::condition_variable wake_;
-  bool stopping_ = false;
-  std::thread thread_;  // last: it starts once the members it uses exist
+  struct State {
+    std::mutex mutex;
+    std::condition_variable wake;
+    bool stopping = false;
+    bool ended = false;
+  };
+  std::shared_ptr<State> state_;
+  std::chrono::milliseconds period_;
+};
+
+// Reads of the store for a failed collective's diagnosis, each bounded. After one read
+// has not answered in time the reader's client is blocked for good, so every later read
+// answers "no answer" at once.
+class BoundedReader {
+ public:
+  explicit BoundedReader(c10::intrusive_ptr<c10d::Store> own_client)
+      : client_(std::move(own_client)) {}
+
+  enum class Outcome { Found, Absent, Failed, NoAnswer };
+
+  Outcome read(const std::string& key, std::chrono::milliseconds bound, std::string& value,
+               std::string& error) {
+    if (stuck_) {
+      error = "the job's store did not answer an earlier read";
+      return Outcome::NoAnswer;
+    }
+    struct Slot {
+      std::mutex mutex;
+      std::condition_variable done;
+      bool finished = false;
+      Outcome outcome = Outcome::Failed;
+      std::string value;
+      std::string error;
+    };
+    auto slot = std::make_shared<Slot>();
+    std::thread([slot, client = client_, key] {
+      Outcome outcome = Outcome::Absent;
+      std::string value;
+      std::string error;
+      try {
+        if (client->check({key})) {
+          auto bytes = client->get(key);
+          value.assign(bytes.begin(), bytes.end());
+          outcome = Outcome::Found;
+        }
+      } catch (const std::exception& e) {
+        outcome = Outcome::Failed;
+        error = e.what();
+      } catch (...) {
+        outcome = Outcome::Failed;
+        error = "unknown C++ exception from the store";
+      }
+      std::lock_guard<std::mutex> lock(slot->mutex);
+      slot->outcome = outcome;
+      slot->value = std::move(value);
+      slot->error = std::move(error);
+      slot->finished = true;
+      slot->done.notify_all();
+    }).detach();
+    std::unique_lock<std::mutex> lock(slot->mutex);
+    if (!slot->done.wait_for(lock, bound, [&] { return slot->finished; })) {
+      stuck_ = true;
+      error = "the job's store did not answer within " + std::to_string(bound.count()) + " ms";
+      return Outcome::NoAnswer;
+    }
+    value = slot->value;
+    error = slot->error;
+    return slot->outcome;
+  }
+
+ private:
+  c10::intrusive_ptr<c10d::Store> client_;
+  bool stuck_ = false;
 };
 
 struct Group {
@@ -69,6 +155,7 @@ struct Group {
   c10::intrusive_ptr<c10d::Backend> backend;
   std::chrono::milliseconds timeout;
   std::unique_ptr<Heartbeat> heartbeat;
+  std::unique_ptr<BoundedReader> reader;
 };
 
 void write_error(char* error, size_t capacity, const std::string& message) {
@@ -162,9 +249,10 @@ void* avatargen_pg_create(const char* backend, const char* master, int port, int
     } else {
       throw std::runtime_error("unknown backend `" + which + "` (gloo or nccl)");
     }
-    auto heartbeat =
-        std::make_unique<Heartbeat>(store, rank, std::chrono::milliseconds(heartbeat_ms));
-    created = new Group{store, group, timeout, std::move(heartbeat)};
+    auto heartbeat = std::make_unique<Heartbeat>(store->clone(), rank,
+                                                 std::chrono::milliseconds(heartbeat_ms));
+    auto reader = std::make_unique<BoundedReader>(store->clone());
+    created = new Group{store, group, timeout, std::move(heartbeat), std::move(reader)};
   });
   return status == 0 ? created : nullptr;
 }
@@ -214,21 +302,36 @@ int avatargen_pg_store_set(void* group, const char* key, const char* value, char
   });
 }
 
-// Reads `key` without waiting: writes its value into `value` (NUL-terminated, cut at
-// `value_capacity`) and returns 1, or returns 0 when the key is not set, -1 on error.
-int avatargen_pg_store_get(void* group, const char* key, char* value, size_t value_capacity,
-                           char* error, size_t capacity) {
-  int found = 0;
+// Reads `key` for a diagnosis, waiting at most `bound_ms` for the store: writes its value
+// into `value` (NUL-terminated, cut at `value_capacity`) and returns 1; returns 0 when the
+// key is not set, -1 when the store failed (gone), -2 when it did not answer in time
+// (its server, rank 0, stopped or frozen).
+int avatargen_pg_store_get(void* group, const char* key, int64_t bound_ms, char* value,
+                           size_t value_capacity, char* error, size_t capacity) {
+  int result = -1;
   int status = guarded(error, capacity, [&] {
-    Group* g = as_group(group);
-    if (!g->store->check({key})) {
-      return;
+    std::string text;
+    std::string failure;
+    switch (as_group(group)->reader->read(key, std::chrono::milliseconds(bound_ms), text,
+                                          failure)) {
+      case BoundedReader::Outcome::Found:
+        write_error(value, value_capacity, text);
+        result = 1;
+        break;
+      case BoundedReader::Outcome::Absent:
+        result = 0;
+        break;
+      case BoundedReader::Outcome::Failed:
+        write_error(error, capacity, failure);
+        result = -1;
+        break;
+      case BoundedReader::Outcome::NoAnswer:
+        write_error(error, capacity, failure);
+        result = -2;
+        break;
     }
-    auto bytes = g->store->get(key);
-    write_error(value, value_capacity, std::string(bytes.begin(), bytes.end()));
-    found = 1;
   });
-  return status == 0 ? found : -1;
+  return status == 0 ? result : -1;
 }
 
 }  // extern "C"

@@ -1,7 +1,8 @@
 //! Data-parallel training through the built binary on CPU ranks with Gloo, as a user
 //! runs it (`avatargen train --nproc N`): two ranks of batch B train as one process of
 //! batch 2B, a two-rank checkpoint resumes on one process and continues as the
-//! two-rank run does, and a killed or hung worker ends the job naming its rank.
+//! two-rank run does, and a killed or hung worker (rank 0, which serves the job's store,
+//! included) ends the job naming its rank.
 //!
 //! The config is the micro one of the training tests with the two batch statistics that
 //! stay within a rank by design (as in StyleGAN2-ADA and EG3D, whose GPUs each keep
@@ -229,11 +230,13 @@ fn rank_of(pid: u32) -> Option<String> {
         .find_map(|v| v.strip_prefix("RANK=").map(str::to_string))
 }
 
-/// Starts a long two-rank job, waits until it trains, then sends rank 1 `signal`; returns
-/// the job's exit status and stderr (bounded waits, so that a broken launcher fails the
-/// test instead of hanging it), rank 1's process id and the workers' ids.
-fn signal_rank_one(
+/// Starts a long two-rank job, waits until it trains, then sends rank `rank` `signal`;
+/// returns the job's exit status and stderr (bounded waits, so that a broken launcher or
+/// a job that hangs fails the test instead of hanging it), that rank's process id and the
+/// workers' ids.
+fn signal_rank(
     f: &Fixture,
+    rank: usize,
     name: &str,
     signal: &str,
     timeout: &str,
@@ -268,8 +271,8 @@ fn signal_rank_one(
     let victim = workers
         .iter()
         .copied()
-        .find(|&pid| rank_of(pid).as_deref() == Some("1"))
-        .expect("rank 1 is a child of the launcher");
+        .find(|&pid| rank_of(pid) == Some(rank.to_string()))
+        .expect("the rank is a child of the launcher");
     let sent = Command::new("kill")
         .args([signal, &victim.to_string()])
         .status()
@@ -285,7 +288,7 @@ fn signal_rank_one(
             for pid in &workers {
                 let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
             }
-            panic!("the job went on after its rank 1 got {signal}");
+            panic!("the job went on after its rank {rank} got {signal}");
         }
         std::thread::sleep(Duration::from_millis(100));
     };
@@ -304,7 +307,7 @@ fn signal_rank_one(
 #[test]
 fn a_killed_worker_stops_the_job_naming_its_rank() {
     let f = fixture();
-    let (status, stderr, victim, _) = signal_rank_one(&f, "killed", "-KILL", "60");
+    let (status, stderr, victim, _) = signal_rank(&f, 1, "killed", "-KILL", "60");
     assert!(!status.success(), "the job succeeded: {stderr}");
     assert!(
         stderr.contains(&format!(
@@ -318,7 +321,7 @@ fn a_killed_worker_stops_the_job_naming_its_rank() {
 fn a_hung_worker_ends_the_job_after_the_collective_timeout_naming_its_rank() {
     let f = fixture();
     // Stopped, rank 1 neither dies nor answers: only the timeout can end the job.
-    let (status, stderr, _, _) = signal_rank_one(&f, "hung", "-STOP", "5");
+    let (status, stderr, _, _) = signal_rank(&f, 1, "hung", "-STOP", "5");
     assert!(!status.success(), "the job succeeded: {stderr}");
     assert!(
         stderr.contains("rank 0 of 2: ")
@@ -327,6 +330,23 @@ fn a_hung_worker_ends_the_job_after_the_collective_timeout_naming_its_rank() {
         "{stderr}"
     );
     assert!(stderr.contains("rank 0 of 2 (process"), "{stderr}");
+}
+
+#[test]
+fn a_hung_rank_zero_ends_the_job_although_the_store_it_serves_stops_answering() {
+    let f = fixture();
+    // Stopped, rank 0 takes the job's store with it: every read of it would wait for
+    // good, so the other rank's diagnosis must give up on the store and still end.
+    let (status, stderr, _, _) = signal_rank(&f, 0, "hung0", "-STOP", "5");
+    assert!(!status.success(), "the job succeeded: {stderr}");
+    assert!(
+        stderr.contains("rank 1 of 2: ")
+            && stderr.contains("failed within the 5 s collective timeout")
+            && stderr.contains(
+                "not answering: rank 0 (the job's store, which it serves, did not answer within"
+            ),
+        "{stderr}"
+    );
 }
 
 fn step_rows_if_any(run: &Path) -> usize {

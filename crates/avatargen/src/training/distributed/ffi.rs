@@ -42,6 +42,7 @@ extern "C" {
     pub fn avatargen_pg_store_get(
         group: *mut c_void,
         key: *const c_char,
+        bound_ms: i64,
         value: *mut c_char,
         value_capacity: usize,
         error: *mut c_char,

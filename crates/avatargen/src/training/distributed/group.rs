@@ -17,7 +17,8 @@ const HEARTBEAT: Duration = Duration::from_millis(500);
 
 /// How long a failed collective watches the other ranks' heartbeats before naming those
 /// whose counter stood still: several beats, so that a rank slowed by a loaded machine
-/// is not mistaken for a stopped one.
+/// is not mistaken for a stopped one. Also the longest each of its reads of the store
+/// waits: a store that does not answer in that time is served by a stopped rank 0.
 const HEARTBEAT_WATCH: Duration = Duration::from_millis(2500);
 
 /// Which c10d backend carries the collectives.
@@ -82,9 +83,12 @@ pub struct ProcessGroup {
     /// stopped advancing (died or hang) can be named.
     collectives: Cell<u64>,
     step: Cell<u64>,
-    /// Set once a read of the store has failed: each read of a store whose server
-    /// (rank 0) is frozen waits out the whole timeout, so a failure's diagnosis asks once.
+    /// Set once a read of the store has failed or gone unanswered: a failure's diagnosis
+    /// then stops asking.
     store_failed: Cell<bool>,
+    /// Set when a read went unanswered within [`HEARTBEAT_WATCH`]: the store's server,
+    /// rank 0, is stopped or frozen (a rank 0 that died would have closed it).
+    store_silent: Cell<bool>,
 }
 
 /// First line of a c10d message: the rest is a C++ backtrace.
@@ -159,6 +163,7 @@ impl ProcessGroup {
             collectives: Cell::new(0),
             step: Cell::new(0),
             store_failed: Cell::new(false),
+            store_silent: Cell::new(false),
         })
     }
 
@@ -262,6 +267,7 @@ impl ProcessGroup {
             ffi::avatargen_pg_store_get(
                 self.raw,
                 key.as_ptr(),
+                HEARTBEAT_WATCH.as_millis() as i64,
                 value.as_mut_ptr(),
                 value.len(),
                 error.as_mut_ptr(),
@@ -270,6 +276,9 @@ impl ProcessGroup {
         };
         if found < 0 {
             self.store_failed.set(true);
+        }
+        if found == -2 {
+            self.store_silent.set(true);
         }
         (found == 1).then(|| message_of(&value))
     }
@@ -309,6 +318,9 @@ impl ProcessGroup {
         let mut silent = Vec::new();
         let mut behind = Vec::new();
         for (&r, beats) in others.iter().zip(before) {
+            if r == 0 && self.store_silent.get() {
+                continue; // named below, by its store
+            }
             let progress = self.progress_of(r);
             let last = match progress {
                 Some((c, step)) => format!("at collective {c}, step {step}"),
@@ -325,6 +337,15 @@ impl ProcessGroup {
                     None => behind.push(format!("rank {r} (its progress cannot be read)")),
                 },
             }
+        }
+        if self.store_silent.get() && self.rank != 0 {
+            silent.insert(
+                0,
+                format!(
+                    "rank 0 (the job's store, which it serves, did not answer within {:.1} s: stopped or frozen)",
+                    HEARTBEAT_WATCH.as_secs_f64()
+                ),
+            );
         }
         if !silent.is_empty() {
             text.push_str(&format!("; not answering: {}", silent.join(", ")));
