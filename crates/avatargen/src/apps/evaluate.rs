@@ -152,6 +152,7 @@ pub fn read_evaluations(paths: &[PathBuf]) -> Result<Vec<CheckpointEvaluation>> 
                             value,
                             generated: 0,
                             real: 0,
+                            frechet: None,
                         })
                         .collect(),
                     timings: Vec::new(),

@@ -86,22 +86,56 @@ pub fn trace_sqrt_product(sigma1: &Tensor, sigma2: &Tensor) -> f64 {
         .double_value(&[])
 }
 
-/// The Fréchet distance between the Gaussians `a` and `b` (≥ 0; 0 for a set against
-/// itself up to rounding).
-pub fn frechet_distance(a: &GaussianStatistics, b: &GaussianStatistics) -> Result<f64> {
+/// A Fréchet distance in its two terms, with each set's spread: whether two sets differ
+/// in where their features sit or in how widely they vary, and if the latter, which is
+/// the narrower (a generator that makes fewer kinds of image than the data has a smaller
+/// `spread` than its `reference_spread`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FrechetParts {
+    /// |μ₁ − μ₂|².
+    pub mean: f64,
+    /// Tr(Σ₁ + Σ₂ − 2 (Σ₁ Σ₂)^½), ≥ 0.
+    pub covariance: f64,
+    /// Tr Σ₁: the total variance of the first set (the generated one, in an evaluation).
+    pub spread: f64,
+    /// Tr Σ₂: the total variance of the second set (the reference).
+    pub reference_spread: f64,
+}
+
+impl FrechetParts {
+    /// Their sum: the Fréchet distance.
+    pub fn distance(&self) -> f64 {
+        self.mean + self.covariance
+    }
+}
+
+/// The two terms of the Fréchet distance between the Gaussians `a` and `b`.
+pub fn frechet_parts(a: &GaussianStatistics, b: &GaussianStatistics) -> Result<FrechetParts> {
     ensure!(
         a.dim() == b.dim(),
         "feature dimensions differ: {} and {}",
         a.dim(),
         b.dim()
     );
-    let diff = (&a.mean - &b.mean)
+    let mean = (&a.mean - &b.mean)
         .square()
         .sum(Kind::Double)
         .double_value(&[]);
-    let traces = a.covariance.trace().double_value(&[]) + b.covariance.trace().double_value(&[]);
+    let spread = a.covariance.trace().double_value(&[]);
+    let reference_spread = b.covariance.trace().double_value(&[]);
     let cross = trace_sqrt_product(&a.covariance, &b.covariance);
-    Ok((diff + traces - 2.0 * cross).max(0.0))
+    Ok(FrechetParts {
+        mean,
+        covariance: (spread + reference_spread - 2.0 * cross).max(0.0),
+        spread,
+        reference_spread,
+    })
+}
+
+/// The Fréchet distance between the Gaussians `a` and `b` (≥ 0; 0 for a set against
+/// itself up to rounding).
+pub fn frechet_distance(a: &GaussianStatistics, b: &GaussianStatistics) -> Result<f64> {
+    Ok(frechet_parts(a, b)?.distance())
 }
 
 #[cfg(test)]
@@ -118,6 +152,24 @@ mod tests {
             covariance,
             count: 0,
         }
+    }
+
+    #[test]
+    fn the_parts_are_the_mean_and_spread_terms_of_the_closed_form() {
+        // Diagonal covariances: |Δμ|² = 1 + 0 + 4 + 0 = 5, and the spread term is
+        // Σ (√a_i − √b_i)² = 1 + 0 + 2.25 + 9 = 12.25, the spreads Σa and Σb.
+        let a = [4.0, 1.0, 0.25, 9.0];
+        let b = [1.0, 1.0, 4.0, 0.0];
+        let parts = frechet_parts(
+            &stats(&[0.0, 1.0, 2.0, 3.0], Tensor::from_slice(&a).diag(0)),
+            &stats(&[1.0, 1.0, 0.0, 3.0], Tensor::from_slice(&b).diag(0)),
+        )
+        .unwrap();
+        assert!((parts.mean - 5.0).abs() < 1e-12, "{parts:?}");
+        assert!((parts.covariance - 12.25).abs() < 1e-9, "{parts:?}");
+        assert!((parts.spread - 14.25).abs() < 1e-12, "{parts:?}");
+        assert!((parts.reference_spread - 6.0).abs() < 1e-12, "{parts:?}");
+        assert!((parts.distance() - 17.25).abs() < 1e-9);
     }
 
     #[test]

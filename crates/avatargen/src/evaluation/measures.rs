@@ -28,6 +28,10 @@ pub struct Evaluation {
     /// Share of the body silhouettes' pixels rendered with opacity below 0.5: holes and
     /// speckles inside the body.
     pub hole_fraction: f64,
+    /// Mean rendered opacity over the body silhouettes' pixels (1: opaque throughout). A
+    /// body that is opaque enough to pass the 0.5 of `hole_fraction` can still let the
+    /// background through, which washes its colours out.
+    pub body_opacity: f64,
     /// [`pixel_diversity`] of [`DIVERSITY_SEEDS`] seeds at the first entry's label.
     pub diversity: f64,
 }
@@ -297,6 +301,30 @@ pub fn histogram_distance(a: &[f64], b: &[f64]) -> f64 {
     0.5 * a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>()
 }
 
+/// How a rendered opacity mask covers a body silhouette.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Coverage {
+    /// Silhouette pixels.
+    pub inside: usize,
+    /// Silhouette pixels rendered with opacity ≤ 0.5.
+    pub holes: usize,
+    /// Sum of the rendered opacity over the silhouette's pixels.
+    pub opacity: f64,
+}
+
+impl Coverage {
+    /// `mask` (opacity per pixel) over `silhouette` (same pixels), added to `self`.
+    pub fn add(&mut self, mask: &[f32], silhouette: &[bool]) {
+        for (&m, &inside) in mask.iter().zip(silhouette) {
+            if inside {
+                self.inside += 1;
+                self.holes += usize::from(m <= 0.5);
+                self.opacity += m as f64;
+            }
+        }
+    }
+}
+
 /// Renders seeds 0..n with the labels of the first n entries and compares.
 pub fn evaluate(
     generator: &Generator,
@@ -324,18 +352,13 @@ pub fn evaluate(
     let labels: Vec<_> = entries.iter().map(|e| &e.label).collect();
     let posed = pose_labels(&context.model.to(Device::Cpu, Kind::Float), &labels)?;
     let mut total_iou = 0.0;
-    let (mut holes, mut silhouette) = (0usize, 0usize);
+    let mut coverage = Coverage::default();
     for (i, (entry, body)) in entries.iter().zip(&posed).enumerate() {
         let reference = silhouette_mask(&body.mesh, &entry.label.camera(), r)?;
         let mask = &masks[i * r * r..(i + 1) * r * r];
         let rendered: Vec<bool> = mask.iter().map(|&m| m > 0.5).collect();
         total_iou += iou(&rendered, &reference);
-        silhouette += reference.iter().filter(|&&inside| inside).count();
-        holes += reference
-            .iter()
-            .zip(&rendered)
-            .filter(|(&inside, &opaque)| inside && !opaque)
-            .count();
+        coverage.add(mask, &reference);
     }
     let real = dataset_images(dataset, entries.len())?;
     let seeds: Vec<u64> = (0..DIVERSITY_SEEDS as u64).collect();
@@ -356,7 +379,8 @@ pub fn evaluate(
             &colour_histogram(&out.image),
             &colour_histogram(&real),
         ),
-        hole_fraction: holes as f64 / silhouette.max(1) as f64,
+        hole_fraction: coverage.holes as f64 / coverage.inside.max(1) as f64,
+        body_opacity: coverage.opacity / coverage.inside.max(1) as f64,
         diversity: pixel_diversity(&at_label)?,
     })
 }
@@ -364,6 +388,21 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn coverage_counts_only_the_silhouettes_pixels() {
+        let mut c = Coverage::default();
+        // Inside: 1.0, 0.5 (a hole: not above 0.5), 0.25 (a hole); outside: 0.0 and 0.9.
+        c.add(
+            &[1.0, 0.5, 0.0, 0.25, 0.9],
+            &[true, true, false, true, false],
+        );
+        assert_eq!((c.inside, c.holes), (3, 2));
+        assert!((c.opacity - 1.75).abs() < 1e-12);
+        c.add(&[0.75], &[true]);
+        assert_eq!((c.inside, c.holes), (4, 2));
+        assert!((c.opacity - 2.5).abs() < 1e-12);
+    }
 
     #[test]
     fn relative_spread_of_equal_independent_and_shifted_rows() {

@@ -17,7 +17,7 @@
 use super::cache::{dataset_digest, FeatureCache};
 use super::depth::{normalised_depth_error, DepthEstimator};
 use super::features::FeatureNetwork;
-use super::frechet::{frechet_distance, GaussianStatistics};
+use super::frechet::{frechet_parts, FrechetParts, GaussianStatistics};
 use super::kid::{kernel_inception_distance, KidOptions};
 use crate::data::posed::{depth_and_silhouette, iou, pose_labels, PosedBody};
 use crate::data::{Dataset, Label};
@@ -196,6 +196,9 @@ pub struct MetricValue {
     pub generated: usize,
     /// Real images it was compared with (0 for the geometric metrics).
     pub real: usize,
+    /// A Fréchet distance's two terms and the two sets' spreads (none for the others).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frechet: Option<FrechetParts>,
 }
 
 /// What an evaluation found, with where its time went.
@@ -233,6 +236,12 @@ impl EvaluationReport {
                 "{:<14} {:>12.5} {:>10} {:>10}\n",
                 v.metric, v.value, v.generated, v.real
             );
+            if let Some(p) = &v.frechet {
+                s += &format!(
+                    "  of which means {:.5}, covariances {:.5}; spread (trace) generated {:.5}, real {:.5}\n",
+                    p.mean, p.covariance, p.spread, p.reference_spread
+                );
+            }
         }
         s += &format!(
             "\n{:<28} {:>10} {:>10} {:>14}\n",
@@ -553,19 +562,25 @@ fn pose_accuracy(
     Ok(pck(&detected, &reference, pckh_threshold_px(&reference)))
 }
 
-/// The distribution metric `metric` between generated and real features.
+/// The distribution metric `metric` between generated and real features, with a
+/// Fréchet distance's parts.
 fn distribution_value(
     metric: Metric,
     generated: &Tensor,
     real: &Tensor,
     kid: &KidOptions,
-) -> Result<f64> {
+) -> Result<(f64, Option<FrechetParts>)> {
     match metric {
-        Metric::Kid | Metric::KidVgg16 => kernel_inception_distance(generated, real, kid),
-        _ => frechet_distance(
-            &GaussianStatistics::fit(generated)?,
-            &GaussianStatistics::fit(real)?,
-        ),
+        Metric::Kid | Metric::KidVgg16 => {
+            Ok((kernel_inception_distance(generated, real, kid)?, None))
+        }
+        _ => {
+            let parts = frechet_parts(
+                &GaussianStatistics::fit(generated)?,
+                &GaussianStatistics::fit(real)?,
+            )?;
+            Ok((parts.distance(), Some(parts)))
+        }
     }
 }
 
@@ -765,7 +780,7 @@ pub fn evaluate_generator_against(
     };
     for &metric in &options.metrics {
         let started = Instant::now();
-        let (value, generated, real_count) = match metric.features() {
+        let ((value, frechet), generated, real_count) = match metric.features() {
             Some(key) => {
                 let g = Tensor::cat(&sets[&key], 0);
                 let r = &real[&key];
@@ -776,10 +791,14 @@ pub fn evaluate_generator_against(
                 )
             }
             None => match metric {
-                Metric::DepthBody => (mean(&depth_body), depth_body.len(), 0),
-                Metric::Depth => (mean(&depth_est), depth_est.len(), 0),
-                Metric::Pck => (pck_counts.fraction().unwrap_or(f64::NAN), options.num, 0),
-                _ => (mean(&ious), ious.len(), 0),
+                Metric::DepthBody => ((mean(&depth_body), None), depth_body.len(), 0),
+                Metric::Depth => ((mean(&depth_est), None), depth_est.len(), 0),
+                Metric::Pck => (
+                    (pck_counts.fraction().unwrap_or(f64::NAN), None),
+                    options.num,
+                    0,
+                ),
+                _ => ((mean(&ious), None), ious.len(), 0),
             },
         };
         report.time(
@@ -792,6 +811,7 @@ pub fn evaluate_generator_against(
             value,
             generated,
             real: real_count,
+            frechet,
         });
     }
     Ok(report)
@@ -850,12 +870,13 @@ pub fn evaluate_folders(
         let key = metric.features().expect("checked above");
         let g = Tensor::cat(&features[1][&key], 0);
         let r = Tensor::cat(&features[0][&key], 0);
-        let value = distribution_value(metric, &g, &r, kid)?;
+        let (value, frechet) = distribution_value(metric, &g, &r, kid)?;
         report.values.push(MetricValue {
             metric: metric.name().into(),
             value,
             generated: g.size()[0] as usize,
             real: r.size()[0] as usize,
+            frechet,
         });
     }
     Ok(report)
