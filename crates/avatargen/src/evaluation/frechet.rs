@@ -155,40 +155,29 @@ mod tests {
     }
 
     #[test]
-    fn the_parts_are_the_mean_and_spread_terms_of_the_closed_form() {
-        // Diagonal covariances: |Δμ|² = 1 + 0 + 4 + 0 = 5, and the spread term is
-        // Σ (√a_i − √b_i)² = 1 + 0 + 2.25 + 9 = 12.25, the spreads Σa and Σb.
-        let a = [4.0, 1.0, 0.25, 9.0];
-        let b = [1.0, 1.0, 4.0, 0.0];
-        let parts = frechet_parts(
-            &stats(&[0.0, 1.0, 2.0, 3.0], Tensor::from_slice(&a).diag(0)),
-            &stats(&[1.0, 1.0, 0.0, 3.0], Tensor::from_slice(&b).diag(0)),
-        )
-        .unwrap();
-        assert!((parts.mean - 5.0).abs() < 1e-12, "{parts:?}");
-        assert!((parts.covariance - 12.25).abs() < 1e-9, "{parts:?}");
-        assert!((parts.spread - 14.25).abs() < 1e-12, "{parts:?}");
-        assert!((parts.reference_spread - 6.0).abs() < 1e-12, "{parts:?}");
-        assert!((parts.distance() - 17.25).abs() < 1e-9);
-    }
-
-    #[test]
     fn closed_form_for_commuting_covariances() {
         // Diagonal covariances commute: Tr((Σ₁Σ₂)^½) = Σ √(a_i b_i), so
         // FD = |Δμ|² + Σ (√a_i − √b_i)².
         let a = [4.0, 1.0, 0.25, 9.0];
         let b = [1.0, 1.0, 4.0, 0.0];
-        let fd = frechet_distance(
-            &stats(&[0.0, 1.0, 2.0, 3.0], Tensor::from_slice(&a).diag(0)),
-            &stats(&[1.0, 1.0, 0.0, 3.0], Tensor::from_slice(&b).diag(0)),
-        )
-        .unwrap();
+        let (sa, sb) = (
+            stats(&[0.0, 1.0, 2.0, 3.0], Tensor::from_slice(&a).diag(0)),
+            stats(&[1.0, 1.0, 0.0, 3.0], Tensor::from_slice(&b).diag(0)),
+        );
+        let fd = frechet_distance(&sa, &sb).unwrap();
         let expected = (1.0 + 0.0 + 4.0 + 0.0)
             + a.iter()
                 .zip(&b)
                 .map(|(x, y): (&f64, &f64)| (x.sqrt() - y.sqrt()).powi(2))
                 .sum::<f64>();
         assert!((fd - expected).abs() < 1e-10, "{fd} vs {expected}");
+        // Its parts by hand: |Δμ|² = 5; Σ (√a_i − √b_i)² = 1 + 0 + 2.25 + 9 = 12.25; the
+        // spreads Σa = 14.25 and Σb = 6.
+        let parts = frechet_parts(&sa, &sb).unwrap();
+        assert!((parts.mean - 5.0).abs() < 1e-12, "{parts:?}");
+        assert!((parts.covariance - 12.25).abs() < 1e-9, "{parts:?}");
+        assert!((parts.spread - 14.25).abs() < 1e-12, "{parts:?}");
+        assert!((parts.reference_spread - 6.0).abs() < 1e-12, "{parts:?}");
     }
 
     #[test]
