@@ -83,12 +83,19 @@ pub struct ProcessGroup {
     /// stopped advancing (died or hang) can be named.
     collectives: Cell<u64>,
     step: Cell<u64>,
-    /// Set once a read of the store has failed or gone unanswered: a failure's diagnosis
-    /// then stops asking.
-    store_failed: Cell<bool>,
-    /// Set when a read went unanswered within [`HEARTBEAT_WATCH`]: the store's server,
-    /// rank 0, is stopped or frozen (a rank 0 that died would have closed it).
-    store_silent: Cell<bool>,
+    /// How the job's store has answered this rank's reads: once a read has failed or gone
+    /// unanswered, a failure's diagnosis stops asking.
+    store: Cell<StoreState>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StoreState {
+    Answering,
+    /// A read failed: the store is gone (its server, rank 0, ended).
+    Gone,
+    /// A read went unanswered within [`HEARTBEAT_WATCH`]: the store's server, rank 0, is
+    /// stopped or frozen (a rank 0 that died would have closed it).
+    Silent,
 }
 
 /// First line of a c10d message: the rest is a C++ backtrace.
@@ -162,8 +169,7 @@ impl ProcessGroup {
             timeout: at.timeout,
             collectives: Cell::new(0),
             step: Cell::new(0),
-            store_failed: Cell::new(false),
-            store_silent: Cell::new(false),
+            store: Cell::new(StoreState::Answering),
         })
     }
 
@@ -256,7 +262,7 @@ impl ProcessGroup {
 
     /// The value of `key` in the job's store, if it is set and the store still answers.
     fn store_value(&self, key: &str) -> Option<String> {
-        if self.store_failed.get() {
+        if self.store.get() != StoreState::Answering {
             return None;
         }
         let key = CString::new(key).ok()?;
@@ -274,11 +280,10 @@ impl ProcessGroup {
                 ERROR_CAPACITY,
             )
         };
-        if found < 0 {
-            self.store_failed.set(true);
-        }
-        if found == -2 {
-            self.store_silent.set(true);
+        match found {
+            -2 => self.store.set(StoreState::Silent),
+            f if f < 0 => self.store.set(StoreState::Gone),
+            _ => {}
         }
         (found == 1).then(|| message_of(&value))
     }
@@ -318,7 +323,7 @@ impl ProcessGroup {
         let mut silent = Vec::new();
         let mut behind = Vec::new();
         for (&r, beats) in others.iter().zip(before) {
-            if r == 0 && self.store_silent.get() {
+            if r == 0 && self.store.get() == StoreState::Silent {
                 continue; // named below, by its store
             }
             let progress = self.progress_of(r);
@@ -338,7 +343,7 @@ impl ProcessGroup {
                 },
             }
         }
-        if self.store_silent.get() && self.rank != 0 {
+        if self.store.get() == StoreState::Silent && self.rank != 0 {
             silent.insert(
                 0,
                 format!(
