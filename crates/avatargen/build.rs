@@ -1,5 +1,7 @@
 //! avatargen's build script: the shared libtorch linking of `../torch_link.rs`, plus the
-//! C++ shim over c10d (`csrc/process_group.cpp`) that distributed training calls.
+//! C++ shims: over c10d (`csrc/process_group.cpp`), which distributed training calls,
+//! and over ATen's generators (`csrc/random_stream.cpp`), for seeded streams of a
+//! thread's own.
 //!
 //! The shim compiles against the headers of the very libtorch tch links. Gloo's own
 //! headers are not in the torch wheel; `csrc/gloo_declarations` stands in for them (its
@@ -29,6 +31,7 @@ fn main() {
         .cpp(true)
         .std("c++17")
         .file("csrc/process_group.cpp")
+        .file("csrc/random_stream.cpp")
         .include("csrc/gloo_declarations")
         .define("_GLIBCXX_USE_CXX11_ABI", "1")
         .define("USE_C10D_GLOO", None)
@@ -60,7 +63,7 @@ fn main() {
         }
         Err(why) => println!("cargo:rustc-env=AVATARGEN_NCCL_BUILD={why}"),
     }
-    build.compile("avatargen_process_group");
+    build.compile("avatargen_csrc");
     println!(
         "cargo:rustc-link-search=native={}",
         lib_dir.to_str().expect("UTF-8 path")

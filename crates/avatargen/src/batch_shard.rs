@@ -10,7 +10,8 @@
 //! batch 2B does — which is also what lets a run resume on another number of ranks.
 //!
 //! The shard is a thread-local set around one step by [`with_shard`]: the draws sit
-//! deep inside the networks, and a training step runs on one thread.
+//! deep inside the networks, and a training step runs on one thread. The draws come from
+//! the thread's seeded stream ([`crate::random_stream`]).
 
 use std::cell::Cell;
 use tch::{Kind, Tensor};
@@ -71,8 +72,8 @@ pub enum Draw {
 
 fn draw(shape: &[i64], distribution: Draw, options: (Kind, tch::Device)) -> Tensor {
     match distribution {
-        Draw::Uniform => Tensor::rand(shape, options),
-        Draw::Normal => Tensor::randn(shape, options),
+        Draw::Uniform => crate::random_stream::rand(shape, options),
+        Draw::Normal => crate::random_stream::randn(shape, options),
     }
 }
 
@@ -110,21 +111,24 @@ mod tests {
     #[test]
     fn a_shards_draw_is_its_rows_of_the_whole_batch_draw() {
         let options = (Kind::Float, Device::Cpu);
-        tch::manual_seed(11);
-        let whole = batch_random(6, &[3, 2], Draw::Normal, options);
-        let after_whole = Tensor::rand([4], options);
+        let (whole, after_whole) = crate::random_stream::with_stream(11, || {
+            let whole = batch_random(6, &[3, 2], Draw::Normal, options);
+            (whole, crate::random_stream::rand(&[4], options))
+        });
         for rank in 0..3 {
-            tch::manual_seed(11);
             let shard = BatchShard::of_rank(rank, 3, 6);
-            let part = with_shard(Some(shard), || {
-                batch_random(2, &[3, 2], Draw::Normal, options)
+            let (part, after) = crate::random_stream::with_stream(11, || {
+                let part = with_shard(Some(shard), || {
+                    batch_random(2, &[3, 2], Draw::Normal, options)
+                });
+                (part, crate::random_stream::rand(&[4], options))
             });
             assert!(
                 part.equal(&whole.narrow(0, 2 * rank as i64, 2)),
                 "rank {rank}"
             );
             // The stream goes on where the whole batch's left it.
-            assert!(Tensor::rand([4], options).equal(&after_whole));
+            assert!(after.equal(&after_whole));
         }
         // Another row count is not the sharded batch, and the shard is gone after.
         let shard = BatchShard::of_rank(1, 3, 6);

@@ -26,6 +26,7 @@ pub mod labelling;
 pub mod memory;
 pub mod model;
 pub mod perceptual;
+pub mod random_stream;
 pub mod rendering;
 pub mod stylegan;
 pub mod text;

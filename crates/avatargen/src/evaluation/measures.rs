@@ -233,17 +233,18 @@ pub fn diversity_report(
         NoiseMode::Const,
         device,
     )?;
-    tch::manual_seed(0);
-    let noisy = images_at_label(
-        generator,
-        context,
-        camera,
-        std::slice::from_ref(camera),
-        &body,
-        &vec![0; seeds],
-        NoiseMode::Random,
-        device,
-    )?;
+    let noisy = crate::random_stream::with_stream(0, || {
+        images_at_label(
+            generator,
+            context,
+            camera,
+            std::slice::from_ref(camera),
+            &body,
+            &vec![0; seeds],
+            NoiseMode::Random,
+            device,
+        )
+    })?;
     let generated = pixel_diversity(&at.images)?;
     let real = pixel_diversity(&dataset_images(dataset, seeds)?)?;
     Ok(DiversityReport {

@@ -680,8 +680,10 @@ pub fn evaluate_generator_against(
         )?;
         // The noise of each batch follows from the seeds alone, so a report is
         // reproducible whatever ran before it (training reseeds every step itself).
-        tch::manual_seed((options.seed.wrapping_mul(1_000_003) ^ done as u64) as i64);
-        let out = tch::no_grad(|| generator.forward(context, &input, &gen_options))?;
+        let stream = options.seed.wrapping_mul(1_000_003) ^ done as u64;
+        let out = crate::random_stream::with_stream(stream, || {
+            tch::no_grad(|| generator.forward(context, &input, &gen_options))
+        })?;
         let image = out.image.to_device(Device::Cpu);
         let raw = out.raw_rgb.to_device(Device::Cpu);
         if let Some(r) = options

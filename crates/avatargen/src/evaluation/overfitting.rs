@@ -80,46 +80,49 @@ pub fn discriminator_logits(
     };
     let d = &trainer.discriminators.image;
     let mut sets: [Vec<f64>; 3] = Default::default();
-    tch::manual_seed(seed as i64);
     let mut generate = GenerateOptions::training(&trainer.config, neural);
     generate.update_w_avg = false;
-    for (which, dataset) in [(0, training), (1, held_out)] {
-        let mut loader = BatchLoader::new(dataset, &options)?;
-        while sets[which].len() < num {
-            let batch = loader.next_batch()?;
-            let n = batch.images.size()[0];
-            let real = resize_bilinear_aa(&batch.images.to_device(device), resolution);
-            let cameras = batch.cameras.to_device(device).to_kind(Kind::Float);
-            let bodies = batch.bodies.to_device(device).to_kind(Kind::Float);
-            let condition = Tensor::cat(&[&cameras, &bodies], 1);
-            let logits = tch::no_grad(|| {
-                d.forward(
-                    &dual_input(&real, &resize_bilinear_aa(&real, neural)),
-                    &condition,
-                )
-            });
-            sets[which].extend(logit_values(&logits));
-            if which == 0 {
-                let input = GeneratorInput {
-                    z: Tensor::randn(
-                        [n, trainer.config.generator.z_dim as i64],
-                        (Kind::Float, device),
-                    ),
-                    conditioning_camera: cameras.shallow_clone(),
-                    render_camera: cameras,
-                    body: bodies,
-                };
-                let fake = tch::no_grad(|| -> Result<Tensor> {
-                    let out = trainer
-                        .generator
-                        .forward(&trainer.context, &input, &generate)?;
-                    Ok(d.forward_dual(&out.image, &out.raw_rgb, &condition))
-                })?;
-                sets[2].extend(logit_values(&fake));
+    // The latents and the training noise follow from `seed` alone.
+    crate::random_stream::with_stream(seed, || -> Result<()> {
+        for (which, dataset) in [(0, training), (1, held_out)] {
+            let mut loader = BatchLoader::new(dataset, &options)?;
+            while sets[which].len() < num {
+                let batch = loader.next_batch()?;
+                let n = batch.images.size()[0];
+                let real = resize_bilinear_aa(&batch.images.to_device(device), resolution);
+                let cameras = batch.cameras.to_device(device).to_kind(Kind::Float);
+                let bodies = batch.bodies.to_device(device).to_kind(Kind::Float);
+                let condition = Tensor::cat(&[&cameras, &bodies], 1);
+                let logits = tch::no_grad(|| {
+                    d.forward(
+                        &dual_input(&real, &resize_bilinear_aa(&real, neural)),
+                        &condition,
+                    )
+                });
+                sets[which].extend(logit_values(&logits));
+                if which == 0 {
+                    let input = GeneratorInput {
+                        z: crate::random_stream::randn(
+                            &[n, trainer.config.generator.z_dim as i64],
+                            (Kind::Float, device),
+                        ),
+                        conditioning_camera: cameras.shallow_clone(),
+                        render_camera: cameras,
+                        body: bodies,
+                    };
+                    let fake = tch::no_grad(|| -> Result<Tensor> {
+                        let out = trainer
+                            .generator
+                            .forward(&trainer.context, &input, &generate)?;
+                        Ok(d.forward_dual(&out.image, &out.raw_rgb, &condition))
+                    })?;
+                    sets[2].extend(logit_values(&fake));
+                }
             }
+            sets[which].truncate(num);
         }
-        sets[which].truncate(num);
-    }
+        Ok(())
+    })?;
     sets[2].truncate(num);
     let [training, held_out, generated] = sets.map(|s| LogitStats::of(&s));
     let gap = training.mean - generated.mean;

@@ -33,9 +33,9 @@ pub struct LoadedGenerator {
 impl LoadedGenerator {
     /// Fresh weights from `seed`, on `device`.
     pub fn random_init(config: &Config, seed: u64, device: Device) -> Result<Self> {
-        tch::manual_seed(seed as i64);
         let vs = nn::VarStore::new(device);
-        let generator = Generator::new(vs.root(), config)?;
+        let generator =
+            crate::random_stream::with_global_seed(seed, || Generator::new(vs.root(), config))?;
         let model = BodyModel::load_named(&config.body_model)?;
         let context = BodyContext::new(model)?.to_device(device);
         Ok(LoadedGenerator {

@@ -193,7 +193,8 @@ pub fn render(batch: &FieldBatch, cameras: &Tensor, options: &RenderOptions) -> 
                 let mut start = 0;
                 while start < rays {
                     let n = chunk.min(rays - start);
-                    let _ = Tensor::rand([n, per_ray], (Kind::Float, cameras.device()));
+                    let _ =
+                        crate::random_stream::rand(&[n, per_ray], (Kind::Float, cameras.device()));
                     start += n;
                 }
             }

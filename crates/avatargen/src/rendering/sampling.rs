@@ -31,7 +31,7 @@ pub fn stratified_depths(
     let rays = near.size()[0];
     let options = (Kind::Float, near.device());
     let offset = if jitter {
-        Tensor::rand([rays, samples], options)
+        crate::random_stream::rand(&[rays, samples], options)
     } else {
         Tensor::full([rays, samples], 0.5, options)
     };

@@ -350,7 +350,11 @@ impl Trainer {
             .data_parallel
             .as_ref()
             .map(|d| d.shard(local as usize * d.world_size()));
-        crate::batch_shard::with_shard(shard, || self.sharded_step(images, cameras, bodies))
+        // Every draw of the step comes from its own stream, seeded by run and step.
+        let stream = self.seed.wrapping_mul(1_000_003) ^ self.step;
+        crate::batch_shard::with_shard(shard, || {
+            crate::random_stream::with_stream(stream, || self.sharded_step(images, cameras, bodies))
+        })
     }
 
     fn sharded_step(
@@ -360,7 +364,6 @@ impl Trainer {
         bodies: &Tensor,
     ) -> Result<StepMetrics> {
         let started = Instant::now();
-        tch::manual_seed((self.seed.wrapping_mul(1_000_003) ^ self.step) as i64);
         if let Some(d) = &self.data_parallel {
             d.group.mark_progress(self.step);
         }

@@ -76,13 +76,15 @@ impl Trainer {
             crate::memory::check_fits_machine(config, crate::memory::machine_memory())
                 .map_err(anyhow::Error::msg)?;
         }
-        tch::manual_seed(seed as i64);
         let generator_vs = nn::VarStore::new(device);
-        let generator = Generator::new(generator_vs.root(), config)?;
         let mut ema_vs = nn::VarStore::new(device);
-        let ema = Generator::new(ema_vs.root(), config)?;
+        let (generator, ema, discriminators) =
+            crate::random_stream::with_global_seed(seed, || -> Result<_> {
+                let generator = Generator::new(generator_vs.root(), config)?;
+                let ema = Generator::new(ema_vs.root(), config)?;
+                Ok((generator, ema, Discriminators::new(config, device)))
+            })?;
         ema_vs.copy(&generator_vs)?;
-        let discriminators = Discriminators::new(config, device);
         let model = BodyModel::load_named(&config.body_model)?;
         let context = BodyContext::new(model)?.to_device(device);
         let t = &config.train;
