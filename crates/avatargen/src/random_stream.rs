@@ -239,6 +239,42 @@ mod tests {
     }
 
     #[test]
+    fn streams_on_two_threads_draw_alike_while_a_third_reseeds_the_global_generator() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let draws = || {
+            with_stream(21, || {
+                (0..200)
+                    .map(|_| {
+                        // Room for the third thread to run between two draws.
+                        std::thread::sleep(std::time::Duration::from_micros(100));
+                        Vec::<f32>::try_from(randn(&[64], OPTS)).unwrap()
+                    })
+                    .collect::<Vec<_>>()
+            })
+        };
+        let expected = draws();
+        let (running, stop) = (AtomicBool::new(false), AtomicBool::new(false));
+        let (a, b) = std::thread::scope(|scope| {
+            scope.spawn(|| {
+                while !stop.load(Ordering::Relaxed) {
+                    tch::manual_seed(22);
+                    let _ = Tensor::randn([256], OPTS);
+                    running.store(true, Ordering::Relaxed);
+                }
+            });
+            while !running.load(Ordering::Relaxed) {
+                std::thread::yield_now();
+            }
+            let a = scope.spawn(draws);
+            let b = scope.spawn(draws);
+            let out = (a.join().unwrap(), b.join().unwrap());
+            stop.store(true, Ordering::Relaxed);
+            out
+        });
+        assert!(a == expected && b == expected);
+    }
+
+    #[test]
     fn a_nested_stream_leaves_the_outer_one_where_it_was() {
         let straight = with_stream(5, || {
             let a = rand(&[10], OPTS);
