@@ -55,6 +55,9 @@ impl Drop for DeviceStream {
 struct Stream {
     seed: u64,
     devices: Vec<DeviceStream>,
+    /// Whether the global generator has been reseeded for a device the shim cannot
+    /// copy: once per stream, so its later draws go on rather than repeat the first.
+    reseeded_global: bool,
 }
 
 thread_local! {
@@ -76,6 +79,7 @@ pub fn with_stream<R>(seed: u64, body: impl FnOnce() -> R) -> R {
     let fresh = Stream {
         seed,
         devices: Vec::new(),
+        reseeded_global: false,
     };
     let _restore = Restore(CURRENT.with(|c| c.borrow_mut().replace(fresh)));
     body()
@@ -118,8 +122,12 @@ fn draw(shape: &[i64], options: (Kind, Device), normal: bool) -> Tensor {
         let mut out = Tensor::empty(shape, options);
         let Some(device) = stream_for(stream, &mut out) else {
             // This device has no generator of its own to copy (not CPU or CUDA): its
-            // global one, reseeded here, gives the same numbers without the isolation.
-            tch::manual_seed(stream.seed as i64);
+            // global one, reseeded on the stream's first draw there, gives the same
+            // numbers without the isolation.
+            if !stream.reseeded_global {
+                tch::manual_seed(stream.seed as i64);
+                stream.reseeded_global = true;
+            }
             return global();
         };
         let mut error = vec![0 as c_char; ERROR_CAPACITY];
