@@ -440,8 +440,13 @@ impl Config {
         g.triplane_channels = 16;
         g.channel_base = 4096;
         g.channel_max = 128;
-        g.neural_resolution = 32;
-        g.neural_resolution_final = 32;
+        // The tri-plane rendered at the final image's 64², so the super-resolution does
+        // not upsample. At 32² FD-VGG16 held at 5.4–6 from 4 kimg whatever else changed:
+        // a 32² render cannot carry a distinct head, hands or slim limbs, and the small
+        // super-resolution could not invent them (issue 17; docs/evaluation.md, "A 64²
+        // neural render"). It costs 1.7× the time per kimg and is ahead at equal time.
+        g.neural_resolution = 64;
+        g.neural_resolution_final = 64;
         g.samples_per_ray = 24;
         g.image_resolution = 64;
         g.superres_channels = [64, 32];
@@ -476,6 +481,12 @@ impl Config {
         // (0.6%) and keeps more of the seeds' variety (issue 17; docs/evaluation.md, "The
         // holes").
         c.loss.prior = 10.0;
+        // Blurring the final images the dual discriminator sees (σ 1.25 px, fading to
+        // none over 20 kimg) kept the 32² render's FD-VGG16 lower from 4 kimg (5.39
+        // against 6.08 at 5), and the 64² render's curve was measured with it (issue
+        // 17; docs/evaluation.md, "A slower fade, a weaker discriminator, ...").
+        c.loss.blur_sigma = 1.25;
+        c.loss.blur_fade_kimg = 20.0;
         c
     }
 
@@ -1011,6 +1022,9 @@ mod tests {
         // A run from before the appearance-diversity term was trained without it.
         let mut expected = Config::tiny();
         expected.loss.appearance_diversity = 0.0;
+        // One from before the discriminator's blur, without it.
+        expected.loss.blur_sigma = 0.0;
+        expected.loss.blur_fade_kimg = 0.0;
         // And with noise in the super-resolution.
         expected.generator.superres_noise = true;
         assert_eq!(back, expected);

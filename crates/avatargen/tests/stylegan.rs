@@ -410,7 +410,7 @@ fn tiny_preset_shapes() {
     assert_eq!(ws.size(), [2, 10, 128]);
     let planes = syn.forward(&ws, NoiseMode::Random);
     assert_eq!(planes.size(), [2, 48, 64, 64]);
-    // The render grows from 16^2 to the configured 32^2; both feed the same module.
+    // Any render from 16² to the final 64² feeds the same module.
     for r in [16, 32, 64] {
         let img = sr.forward(
             &Tensor::randn([2, 3, r, r], opts),
