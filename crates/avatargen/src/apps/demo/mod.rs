@@ -122,9 +122,11 @@ pub fn run_demo(options: &DemoOptions) -> Result<DemoSummary> {
     })?;
     let mut config = Config::tiny();
     config.generator.image_resolution = options.resolution;
-    // The paper's rates: the demo's few minutes (about 1.5 kimg) end before they start to
-    // hurt, and in that time they learn faster than `tiny`'s quarter (FD-VGG16 7.6
-    // against 10.1 at 1 kimg; issue 17, docs/evaluation.md "Learning rates").
+    // The paper's rates: the demo's few minutes (about 1.2 kimg on two cores) end before
+    // they start to hurt, and in that time they learn faster than `tiny`'s quarter
+    // (FD-VGG16 7.6 against 10.1 at 1 kimg at the 32² render; issue 17,
+    // docs/evaluation.md "Learning rates"). With the 64² render the demo reaches 5.3
+    // from 12.1 in its 8 minutes.
     let paper = Config::paper().train;
     config.train.lr_generator = paper.lr_generator;
     config.train.lr_discriminator = paper.lr_discriminator;
