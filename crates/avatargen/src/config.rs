@@ -167,6 +167,11 @@ pub struct GeneratorConfig {
     /// this field had it, so it defaults to on.
     #[serde(default = "default_true")]
     pub superres_noise: bool,
+    /// The tri-plane's synthesis blocks add per-texel noise (StyleGAN2's noise inputs,
+    /// which EG3D keeps). Its strengths stay in the model either way, so a config can
+    /// turn it off for a checkpoint trained with it. Absent in older configs: on.
+    #[serde(default = "default_true")]
+    pub triplane_noise: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -385,6 +390,7 @@ impl Config {
                 // is what the super-resolution then adds (issue 17; docs/evaluation.md,
                 // "Why FD-VGG16 rose").
                 superres_noise: false,
+                triplane_noise: true,
             },
             // λ_Reg 10, λ_Eik 1e-3, λ_Minsurf 0.05, λ_Deform 10, λ_Prior 1.
             loss: LossConfig {
@@ -457,6 +463,12 @@ impl Config {
         g.deformation_frequencies = 4;
         g.bf16_synthesis_blocks = 0;
         g.bf16_superres = false;
+        // Without it. With it, FD-VGG16 rose from 12 kimg (2.37, 2.51, 3.21 at 14) as
+        // the 64² block's learnt noise strength grew steadily (0.02 at 4 kimg, 0.22 at
+        // 12, 0.38 at 14) into a texel-sized mottle; the noise images being stored,
+        // every seed wore the same one. The 14-kimg checkpoint rendered without its
+        // noise scores 2.44 (issue 17; docs/evaluation.md, "The tri-plane's noise").
+        g.triplane_noise = false;
         let t = &mut c.train;
         t.batch_size = 8;
         // A quarter of the paper's rates. At the paper's, FD-VGG16 climbs from 3 kimg and
@@ -1015,6 +1027,7 @@ mod tests {
             ("loss", "blur_sigma"),
             ("loss", "blur_fade_kimg"),
             ("generator", "superres_noise"),
+            ("generator", "triplane_noise"),
         ] {
             value[section].as_object_mut().unwrap().remove(key).unwrap();
         }
@@ -1027,6 +1040,7 @@ mod tests {
         expected.loss.blur_fade_kimg = 0.0;
         // And with noise in the super-resolution.
         expected.generator.superres_noise = true;
+        expected.generator.triplane_noise = true;
         assert_eq!(back, expected);
     }
 }

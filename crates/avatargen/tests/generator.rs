@@ -170,12 +170,11 @@ fn every_parameter_receives_a_gradient() {
         if !t.requires_grad() {
             continue;
         }
-        // A preset without super-resolution noise keeps the layers' noise strengths (so
-        // configs that had it load alike) but never uses them.
-        if !config.generator.superres_noise
-            && name.starts_with("superres.")
-            && name.ends_with(".noise_strength")
-        {
+        // A preset without super-resolution or tri-plane noise keeps the layers' noise
+        // strengths (so configs that had it load alike) but never uses them.
+        let unused_noise = (!config.generator.superres_noise && name.starts_with("superres."))
+            || (!config.generator.triplane_noise && name.starts_with("synthesis."));
+        if unused_noise && name.ends_with(".noise_strength") {
             continue;
         }
         let g = t.grad();
@@ -325,4 +324,44 @@ fn bodies_posed_on_another_thread_render_as_the_generators_own() {
         }
         assert_eq!(own.counts.evaluated, ahead.counts.evaluated);
     }
+}
+
+/// With the tri-plane's noise off, the tri-plane is one function of w whatever noise is
+/// asked for; with it on, fresh noise changes it.
+#[test]
+fn triplane_noise_follows_the_config() {
+    use avatargen::stylegan::NoiseMode;
+    let planes = |noise_on: bool, mode: NoiseMode| {
+        let mut config = small_config();
+        config.generator.triplane_noise = noise_on;
+        let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
+        // Untrained strengths are zero, which would make every mode the same tri-plane.
+        tch::no_grad(|| {
+            for (name, mut v) in model.vs.variables() {
+                if name.ends_with("noise_strength") {
+                    let _ = v.fill_(0.5);
+                }
+            }
+        });
+        let g = &model.generator;
+        let ws = g.map(
+            &latent(5, 128).view([1, -1]),
+            &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
+            1.0,
+            false,
+        );
+        g.triplane(&ws, mode)
+    };
+    let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+    let off_random = planes(false, NoiseMode::Random);
+    assert_eq!(gap(&off_random, &planes(false, NoiseMode::Const)), 0.0);
+    assert_eq!(gap(&off_random, &planes(false, NoiseMode::None)), 0.0);
+    let on_none = planes(true, NoiseMode::None);
+    assert_eq!(
+        gap(&off_random, &on_none),
+        0.0,
+        "the same weights without noise"
+    );
+    assert!(gap(&on_none, &planes(true, NoiseMode::Random)) > 1e-3);
+    assert!(gap(&on_none, &planes(true, NoiseMode::Const)) > 1e-3);
 }

@@ -104,8 +104,14 @@ impl Generator {
         })
     }
 
-    /// The canonical tri-plane (B, 3, C, R, R) of ws.
+    /// The canonical tri-plane (B, 3, C, R, R) of ws. `noise` is ignored where the
+    /// config turns the tri-plane's noise off.
     pub fn triplane(&self, ws: &Tensor, noise: NoiseMode) -> Tensor {
+        let noise = if self.config.generator.triplane_noise {
+            noise
+        } else {
+            NoiseMode::None
+        };
         stage(Stage::Synthesis, || {
             let planes = self.synthesis.forward(ws, noise);
             let size = planes.size();
