@@ -39,25 +39,53 @@ extern "C" {
 
 const ERROR_CAPACITY: usize = 512;
 
-/// One device's generator of a stream.
+/// One device's generator of a stream, resolved on the stream's first draw there.
 struct DeviceStream {
     device: Device,
+    /// Null where the shim cannot copy the device's generator (not CPU or CUDA): the
+    /// draws there come from the device's global generator, reseeded with the stream's
+    /// seed when this entry was made. Same numbers, no isolation: another thread's or a
+    /// nested stream's draws move it.
     raw: *mut c_void,
 }
 
 impl Drop for DeviceStream {
     fn drop(&mut self) {
-        // SAFETY: `raw` came from avatargen_stream_new and is freed once, here.
-        unsafe { avatargen_stream_free(self.raw) }
+        if !self.raw.is_null() {
+            // SAFETY: `raw` came from avatargen_stream_new and is freed once, here.
+            unsafe { avatargen_stream_free(self.raw) }
+        }
     }
 }
 
 struct Stream {
     seed: u64,
     devices: Vec<DeviceStream>,
-    /// Whether the global generator has been reseeded for a device the shim cannot
-    /// copy: once per stream, so its later draws go on rather than repeat the first.
-    reseeded_global: bool,
+}
+
+impl Stream {
+    /// The stream's generator on `device`, made (or found missing) once per stream.
+    fn generator_on(&mut self, device: Device) -> *mut c_void {
+        if let Some(known) = self.devices.iter().find(|d| d.device == device) {
+            return known.raw;
+        }
+        let mut like = Tensor::empty([0], (Kind::Float, device));
+        let mut error = vec![0 as c_char; ERROR_CAPACITY];
+        // SAFETY: `like` is a live at::Tensor, `error` ERROR_CAPACITY long.
+        let raw = unsafe {
+            avatargen_stream_new(
+                like.as_mut_ptr(),
+                self.seed,
+                error.as_mut_ptr(),
+                ERROR_CAPACITY,
+            )
+        };
+        if raw.is_null() {
+            tch::manual_seed(self.seed as i64);
+        }
+        self.devices.push(DeviceStream { device, raw });
+        raw
+    }
 }
 
 thread_local! {
@@ -79,7 +107,6 @@ pub fn with_stream<R>(seed: u64, body: impl FnOnce() -> R) -> R {
     let fresh = Stream {
         seed,
         devices: Vec::new(),
-        reseeded_global: false,
     };
     let _restore = Restore(CURRENT.with(|c| c.borrow_mut().replace(fresh)));
     body()
@@ -119,23 +146,17 @@ fn draw(shape: &[i64], options: (Kind, Device), normal: bool) -> Tensor {
         let Some(stream) = current.as_mut() else {
             return global();
         };
-        let mut out = Tensor::empty(shape, options);
-        let Some(device) = stream_for(stream, &mut out) else {
-            // This device has no generator of its own to copy (not CPU or CUDA): its
-            // global one, reseeded on the stream's first draw there, gives the same
-            // numbers without the isolation.
-            if !stream.reseeded_global {
-                tch::manual_seed(stream.seed as i64);
-                stream.reseeded_global = true;
-            }
+        let generator = stream.generator_on(options.1);
+        if generator.is_null() {
             return global();
-        };
+        }
+        let mut out = Tensor::empty(shape, options);
         let mut error = vec![0 as c_char; ERROR_CAPACITY];
-        // SAFETY: `device.raw` is a live generator of `out`'s device, `out` a live
+        // SAFETY: `generator` is a live generator of `out`'s device, `out` a live
         // at::Tensor, `error` ERROR_CAPACITY long.
         let status = unsafe {
             avatargen_stream_fill(
-                device.raw,
+                generator,
                 out.as_mut_ptr(),
                 c_int::from(normal),
                 error.as_mut_ptr(),
@@ -149,30 +170,6 @@ fn draw(shape: &[i64], options: (Kind, Device), normal: bool) -> Tensor {
         );
         out
     })
-}
-
-/// The stream's generator for `like`'s device, made on first use; None when the device
-/// has no generator the shim can copy.
-fn stream_for<'s>(stream: &'s mut Stream, like: &mut Tensor) -> Option<&'s DeviceStream> {
-    let device = like.device();
-    if let Some(i) = stream.devices.iter().position(|d| d.device == device) {
-        return Some(&stream.devices[i]);
-    }
-    let mut error = vec![0 as c_char; ERROR_CAPACITY];
-    // SAFETY: `like` is a live at::Tensor, `error` ERROR_CAPACITY long.
-    let raw = unsafe {
-        avatargen_stream_new(
-            like.as_mut_ptr(),
-            stream.seed,
-            error.as_mut_ptr(),
-            ERROR_CAPACITY,
-        )
-    };
-    if raw.is_null() {
-        return None;
-    }
-    stream.devices.push(DeviceStream { device, raw });
-    stream.devices.last()
 }
 
 fn message_of(buffer: &[c_char]) -> String {
