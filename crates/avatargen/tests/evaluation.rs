@@ -3,6 +3,8 @@
 //! normalisation against the synthetic set's exact depth, and whole evaluations (a
 //! set against itself, the cache, two folders).
 
+mod common;
+
 use avatargen::config::Config;
 use avatargen::data::dataset::{Dataset, OpenOptions};
 use avatargen::data::posed::depth_and_silhouette;
@@ -326,14 +328,7 @@ fn generated_images_draw_fresh_reproducible_noise_unless_told_otherwise() {
     let mut config = Config::tiny();
     config.generator.superres_noise = true;
     let loaded = LoadedGenerator::random_init(&config, 0, Device::Cpu).unwrap();
-    // Untrained strengths are zero, which would make every mode the same picture.
-    tch::no_grad(|| {
-        for (name, mut v) in loaded.vs.variables() {
-            if name.ends_with("noise_strength") {
-                let _ = v.fill_(0.5);
-            }
-        }
-    });
+    common::set_noise_strengths(&loaded.vs, 0.5);
     let networks = offline_networks();
     let hidden = ProgressBar::hidden();
     let cache_dir = tempfile::tempdir().unwrap();

@@ -1,5 +1,7 @@
 //! The generator: canonical mapping, gradients, determinism and checkpoints.
 
+mod common;
+
 use avatargen::apps::cameras::portrait_camera;
 use avatargen::config::Config;
 use avatargen::model::canonical_mapping::{canonical_mapping, NearestVertices};
@@ -335,14 +337,7 @@ fn triplane_noise_follows_the_config() {
         let mut config = small_config();
         config.generator.triplane_noise = noise_on;
         let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
-        // Untrained strengths are zero, which would make every mode the same tri-plane.
-        tch::no_grad(|| {
-            for (name, mut v) in model.vs.variables() {
-                if name.ends_with("noise_strength") {
-                    let _ = v.fill_(0.5);
-                }
-            }
-        });
+        common::set_noise_strengths(&model.vs, 0.5);
         let g = &model.generator;
         let ws = g.map(
             &latent(5, 128).view([1, -1]),

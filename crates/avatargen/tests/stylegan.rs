@@ -1,6 +1,8 @@
 //! StyleGAN2 building blocks: brute-force references, shapes of the presets,
 //! truncation, noise, gradients and equalized learning rate.
 
+mod common;
+
 use avatargen::config::Config;
 use avatargen::model::superres::{SuperResolution, SuperResolutionConfig};
 use avatargen::stylegan::modulated::{
@@ -376,16 +378,6 @@ fn mapping_truncation_and_w_avg() {
     assert_eq!(vs.trainable_variables().len(), 2 + 2 * 3);
 }
 
-fn set_noise_strength(vs: &nn::VarStore, value: f64) {
-    tch::no_grad(|| {
-        for (name, t) in vs.variables() {
-            if name.ends_with("noise_strength") {
-                let _ = t.shallow_clone().fill_(value);
-            }
-        }
-    });
-}
-
 #[test]
 fn tiny_preset_shapes() {
     tch::manual_seed(6);
@@ -505,7 +497,7 @@ fn const_noise_is_reproducible() {
         let syn = Synthesis::new(vs.root() / "s", &cfg);
         let sr = SuperResolution::new(vs.root() / "sr", &rcfg);
         // Strengths start at 0; without this the noise mode would not matter.
-        set_noise_strength(&vs, 0.5);
+        common::set_noise_strengths(&vs, 0.5);
         (vs, syn, sr)
     };
     let (vs, syn, sr) = build();
@@ -699,7 +691,7 @@ fn tiny_backbone(bf16: bool) -> (nn::VarStore, Synthesis, SuperResolution) {
 fn bfloat16_blocks_track_the_float32_network() {
     tch::manual_seed(22);
     let (vs32, syn32, sr32) = tiny_backbone(false);
-    set_noise_strength(&vs32, 0.3);
+    common::set_noise_strengths(&vs32, 0.3);
     let (mut vs16, syn16, sr16) = tiny_backbone(true);
     // Same parameters: the precision is not part of the names or shapes.
     vs16.copy(&vs32).unwrap();
@@ -772,7 +764,7 @@ fn fused_layers_equal_the_unfused_formulas() {
             tch::no_grad(|| {
                 layer.bias.shallow_clone().copy_(&Tensor::randn([5], opts));
             });
-            set_noise_strength(&vs, 0.7);
+            common::set_noise_strengths(&vs, 0.7);
             let x = Tensor::randn([batch, 4, 8, 8], opts);
             let w = Tensor::randn([batch, 8], opts);
             let got = layer.forward(&x, &w, NoiseMode::Const);

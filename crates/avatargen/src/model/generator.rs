@@ -107,11 +107,7 @@ impl Generator {
     /// The canonical tri-plane (B, 3, C, R, R) of ws. `noise` is ignored where the
     /// config turns the tri-plane's noise off.
     pub fn triplane(&self, ws: &Tensor, noise: NoiseMode) -> Tensor {
-        let noise = if self.config.generator.triplane_noise {
-            noise
-        } else {
-            NoiseMode::None
-        };
+        let noise = noise.if_enabled(self.config.generator.triplane_noise);
         stage(Stage::Synthesis, || {
             let planes = self.synthesis.forward(ws, noise);
             let size = planes.size();
@@ -211,11 +207,9 @@ impl Generator {
         };
         let rendered = render(&batch, render_camera, &options.render)?;
         let raw_rgb = rendered.raw_rgb();
-        let sr_noise = if self.config.generator.superres_noise {
-            options.noise
-        } else {
-            NoiseMode::None
-        };
+        let sr_noise = options
+            .noise
+            .if_enabled(self.config.generator.superres_noise);
         let image = stage(Stage::SuperResolution, || {
             self.superres
                 .forward(&raw_rgb, &rendered.features, &ws, sr_noise)

@@ -18,6 +18,18 @@ pub enum NoiseMode {
     None,
 }
 
+impl NoiseMode {
+    /// This mode where a network's config keeps its noise inputs, `None` where it
+    /// turns them off: the one gate every noise switch of the generator goes through.
+    pub fn if_enabled(self, enabled: bool) -> NoiseMode {
+        if enabled {
+            self
+        } else {
+            NoiseMode::None
+        }
+    }
+}
+
 impl std::str::FromStr for NoiseMode {
     type Err = anyhow::Error;
 
