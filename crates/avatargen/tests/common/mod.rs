@@ -2,7 +2,8 @@
 
 use tch::nn::VarStore;
 
-/// Sets every synthesis noise strength of a model to `value`. Untrained strengths are
+/// Sets every noise strength of a model (the synthesis' and the super-resolution's) to
+/// `value`. Untrained strengths are
 /// zero, which makes every noise mode render the same picture, so a test that tells the
 /// modes apart needs them set first.
 pub fn set_noise_strengths(vs: &VarStore, value: f64) {
