@@ -8,7 +8,9 @@ use avatargen::data::labels::{read_dataset_json, write_dataset_json, Label};
 use avatargen::data::loader::{tensor_to_image, BatchLoader, LoaderOptions};
 use avatargen::data::posed::{iou, pose_labels, silhouette_mask};
 use avatargen::data::sampler::{view_yaw, YawRebalance};
-use avatargen::data::synth::{read_depth_png, synthesize, CameraChoice, SynthOptions};
+use avatargen::data::synth::{
+    read_depth_png, synthesize, CameraChoice, Lighting, SynthOptions, Synthesizer,
+};
 use avatargen::data::{check_dataset, CheckOptions};
 use avatargen::io::images::{read_png, write_png, RgbImage};
 use avatargen_body::skeleton::MIRROR_JOINT;
@@ -852,6 +854,38 @@ fn a_fixed_label_set_varies_only_in_clothes() {
         let border =
             (0..side).flat_map(|k| [k, (side - 1) * side + k, k * side, k * side + side - 1]);
         assert!(border.map(|i| mask[i]).all(|m| m == 0));
+    }
+}
+
+#[test]
+fn flat_lighting_gives_each_surface_its_own_colour_whatever_the_light() {
+    let people_under = |lighting: Lighting| {
+        let synth = Synthesizer::new("default", 5, 0.5)
+            .unwrap()
+            .with_lighting(lighting);
+        let mut people = synth.people(&[0, 1]).unwrap();
+        // The same person under another light.
+        let mut relit = people[0].clone();
+        relit.light = [-relit.light[0], 1.3 - relit.light[1], relit.light[2]];
+        people.push(relit);
+        synth.render(&people, 40, [236, 236, 236], 2).unwrap()
+    };
+    let lambert = people_under(Lighting::Lambert);
+    let flat = people_under(Lighting::Flat);
+    assert_ne!(
+        lambert[0].image.data, lambert[2].image.data,
+        "the light shades"
+    );
+    assert_eq!(
+        flat[0].image.data, flat[2].image.data,
+        "flat ignores the light"
+    );
+    // The same people, cameras and silhouettes either way: only the shade differs.
+    for (l, f) in lambert.iter().zip(&flat) {
+        assert_eq!(l.label.camera, f.label.camera);
+        assert_eq!(l.label.body.to_vector(), f.label.body.to_vector());
+        assert_eq!(l.mask, f.mask);
+        assert_ne!(l.image.data, f.image.data);
     }
 }
 

@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Result};
 use avatargen::data::{
-    check_dataset, synthesize, CameraChoice, CheckOptions, OpenOptions, SynthOptions,
+    check_dataset, synthesize, CameraChoice, CheckOptions, Lighting, OpenOptions, SynthOptions,
 };
 use avatargen::labelling::align::Background;
 use avatargen::labelling::import::{import, ImportRequest, Tool};
@@ -44,6 +44,11 @@ pub enum DataCommand {
         /// `sampled` (a fashion-photo view per image) or `front` (one frontal view).
         #[arg(long, default_value = "sampled")]
         camera: CameraChoice,
+        /// `lambert` (shaded under a light drawn per person) or `flat` (each garment its
+        /// own colour, whatever the pose and view: what the generator's colour field in
+        /// canonical space can represent exactly).
+        #[arg(long, default_value = "lambert")]
+        lighting: Lighting,
     },
     /// Label a folder of photos: find each person (BlazePose), fit body and camera, drop
     /// partial bodies and poor fits (listed in rejected.json), crop around the body with the
@@ -194,6 +199,7 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             overwrite,
             pose,
             camera,
+            lighting,
         } => {
             let [r, g, b] = background[..] else {
                 bail!("--background takes three values R,G,B (0-255)");
@@ -209,6 +215,7 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 overwrite,
                 pose: pose.map(|p| BodyPose::from_json_file(&p)).transpose()?,
                 camera,
+                lighting,
                 ..SynthOptions::default()
             })?;
             eprintln!(

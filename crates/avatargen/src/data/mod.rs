@@ -35,4 +35,4 @@ pub use labels::{
 };
 pub use loader::{Batch, BatchLoader, LoaderOptions};
 pub use sampler::{view_yaw, YawRebalance};
-pub use synth::{synthesize, CameraChoice, SynthOptions, SynthSummary};
+pub use synth::{synthesize, CameraChoice, Lighting, SynthOptions, SynthSummary};

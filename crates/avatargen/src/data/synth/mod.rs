@@ -6,7 +6,8 @@
 //! noise; plain N(0, 0.8²) coefficients for other models), a pose from
 //! [`pose_sampler`] that passes the [`collision`] test, an outfit from [`garments`], a
 //! fashion-photo camera from [`camera_sampler`], Lambert shading with an ambient term
-//! under a light from the camera's side, on the dataset's constant background.
+//! under a light from the camera's side (or, with [`Lighting::Flat`], the garments' own
+//! colours), on the dataset's constant background.
 //!
 //! # Layout of `--out DIR`
 //!
@@ -82,6 +83,40 @@ pub struct SynthOptions {
     /// Every image in this body label (pose and shape) instead of sampled ones.
     pub pose: Option<BodyPose>,
     pub camera: CameraChoice,
+    pub lighting: Lighting,
+}
+
+/// How the people are lit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Lighting {
+    /// Lambert shading under each person's light: the shade of a surface point depends
+    /// on its posed normal, so on pose and camera.
+    #[default]
+    Lambert,
+    /// Every surface point its own colour (albedo), whatever the pose, camera or light:
+    /// what a colour field in canonical space, such as the generator's, can represent
+    /// exactly. The same people, poses and cameras as `Lambert` for the same seed.
+    Flat,
+}
+
+impl Lighting {
+    pub fn name(self) -> &'static str {
+        match self {
+            Lighting::Lambert => "lambert",
+            Lighting::Flat => "flat",
+        }
+    }
+}
+
+impl std::str::FromStr for Lighting {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "lambert" => Ok(Lighting::Lambert),
+            "flat" => Ok(Lighting::Flat),
+            other => Err(format!("`{other}`: the lighting is `lambert` or `flat`")),
+        }
+    }
 }
 
 /// Where each image's camera comes from.
@@ -134,6 +169,7 @@ impl Default for SynthOptions {
             progress: true,
             pose: None,
             camera: CameraChoice::Sampled,
+            lighting: Lighting::Lambert,
         }
     }
 }
@@ -188,6 +224,7 @@ pub struct Synthesizer {
     loose_fraction: f32,
     pose: Option<BodyPose>,
     camera: CameraChoice,
+    lighting: Lighting,
 }
 
 impl Synthesizer {
@@ -205,6 +242,7 @@ impl Synthesizer {
             loose_fraction,
             pose: None,
             camera: CameraChoice::Sampled,
+            lighting: Lighting::Lambert,
         })
     }
 
@@ -212,6 +250,12 @@ impl Synthesizer {
     pub fn with_label(mut self, pose: Option<BodyPose>, camera: CameraChoice) -> Self {
         self.pose = pose;
         self.camera = camera;
+        self
+    }
+
+    /// Lights every person as `lighting` says (the people drawn do not change).
+    pub fn with_lighting(mut self, lighting: Lighting) -> Self {
+        self.lighting = lighting;
         self
     }
 
@@ -346,22 +390,27 @@ impl Synthesizer {
         let posed = pose_batch(&self.model, &poses);
         // The model's tensors stay on this thread; workers get plain arrays.
         let (regions, faces) = (&self.regions, &self.model.faces[..]);
+        let shot = Shot {
+            resolution,
+            background,
+            supersampling,
+            lighting: self.lighting,
+        };
         people
             .par_iter()
             .zip(posed.par_iter())
-            .map(|(person, body)| {
-                render_one(
-                    regions,
-                    faces,
-                    person,
-                    body,
-                    resolution,
-                    background,
-                    supersampling,
-                )
-            })
+            .map(|(person, body)| render_one(regions, faces, person, body, shot))
             .collect()
     }
+}
+
+/// How every image of a batch is rendered.
+#[derive(Debug, Clone, Copy)]
+struct Shot {
+    resolution: usize,
+    background: [u8; 3],
+    supersampling: usize,
+    lighting: Lighting,
 }
 
 fn render_one(
@@ -369,10 +418,14 @@ fn render_one(
     faces: &[[u32; 3]],
     person: &Person,
     body: &PosedArrays,
-    resolution: usize,
-    background: [u8; 3],
-    supersampling: usize,
+    shot: Shot,
 ) -> Result<Rendered> {
+    let Shot {
+        resolution,
+        background,
+        supersampling,
+        lighting,
+    } = shot;
     let dressed = dress(
         regions,
         &person.outfit,
@@ -405,10 +458,14 @@ fn render_one(
         None => frame_camera(&mesh.positions, &person.view)?,
     };
     let light = light_direction(&camera, person.light);
+    let (ambient, diffuse) = match lighting {
+        Lighting::Lambert => (person.light[2], 1.0 - person.light[2] * 0.5),
+        Lighting::Flat => (1.0, 0.0),
+    };
     let options = LambertOptions {
         light_direction: light,
-        ambient: person.light[2],
-        diffuse: 1.0 - person.light[2] * 0.5,
+        ambient,
+        diffuse,
         background,
         supersampling,
         srgb: true,
@@ -531,7 +588,8 @@ pub fn synthesize(options: &SynthOptions) -> Result<SynthSummary> {
             .with_context(|| format!("cannot create {}", out.join(sub).display()))?;
     }
     let synth = Synthesizer::new(&options.model, options.seed, options.loose_fraction)?
-        .with_label(options.pose.clone(), options.camera);
+        .with_label(options.pose.clone(), options.camera)
+        .with_lighting(options.lighting);
     let bar = if options.progress {
         ProgressBar::new(options.count as u64).with_style(ProgressStyle::with_template(
             "synth {bar:40} {pos}/{len} [{elapsed} < {eta}]",
@@ -599,6 +657,7 @@ pub fn synthesize(options: &SynthOptions) -> Result<SynthSummary> {
             CameraChoice::Sampled => "sampled",
             CameraChoice::Front => "front",
         },
+        "lighting": options.lighting.name(),
         "images": meta,
     });
     write_atomic(
