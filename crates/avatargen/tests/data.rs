@@ -890,6 +890,24 @@ fn flat_lighting_gives_each_surface_its_own_colour_whatever_the_light() {
 }
 
 #[test]
+fn camera_and_lighting_choices_parse_their_names_and_name_the_choices_otherwise() {
+    for c in [CameraChoice::Sampled, CameraChoice::Front] {
+        assert_eq!(c.name().parse::<CameraChoice>(), Ok(c));
+    }
+    for l in [Lighting::Lambert, Lighting::Flat] {
+        assert_eq!(l.name().parse::<Lighting>(), Ok(l));
+    }
+    assert_eq!(
+        "side".parse::<CameraChoice>(),
+        Err("`side`: the camera is `sampled` or `front`".to_string())
+    );
+    assert_eq!(
+        "phong".parse::<Lighting>(),
+        Err("`phong`: the lighting is `lambert` or `flat`".to_string())
+    );
+}
+
+#[test]
 fn the_background_colour_is_measured_on_the_borders() {
     let dataset = Dataset::open(synthetic(), &OpenOptions::default()).unwrap();
     // The synthetic sets' default background is sRGB (236, 236, 236).

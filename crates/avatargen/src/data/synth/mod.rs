@@ -100,6 +100,8 @@ pub enum Lighting {
 }
 
 impl Lighting {
+    const ALL: [Lighting; 2] = [Lighting::Lambert, Lighting::Flat];
+
     pub fn name(self) -> &'static str {
         match self {
             Lighting::Lambert => "lambert",
@@ -111,12 +113,22 @@ impl Lighting {
 impl std::str::FromStr for Lighting {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "lambert" => Ok(Lighting::Lambert),
-            "flat" => Ok(Lighting::Flat),
-            other => Err(format!("`{other}`: the lighting is `lambert` or `flat`")),
-        }
+        parse_named(s, &Lighting::ALL, Lighting::name, "lighting")
     }
+}
+
+/// The one of `all` whose `name` is `s`; otherwise an error listing the names, as
+/// "`s`: the WHAT is `a` or `b`".
+fn parse_named<T: Copy>(
+    s: &str,
+    all: &[T],
+    name: fn(T) -> &'static str,
+    what: &str,
+) -> std::result::Result<T, String> {
+    all.iter().copied().find(|&v| name(v) == s).ok_or_else(|| {
+        let names: Vec<String> = all.iter().map(|&v| format!("`{}`", name(v))).collect();
+        format!("`{s}`: the {what} is {}", names.join(" or "))
+    })
 }
 
 /// Where each image's camera comes from.
@@ -131,14 +143,21 @@ pub enum CameraChoice {
     Front,
 }
 
+impl CameraChoice {
+    const ALL: [CameraChoice; 2] = [CameraChoice::Sampled, CameraChoice::Front];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraChoice::Sampled => "sampled",
+            CameraChoice::Front => "front",
+        }
+    }
+}
+
 impl std::str::FromStr for CameraChoice {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "sampled" => Ok(CameraChoice::Sampled),
-            "front" => Ok(CameraChoice::Front),
-            other => Err(format!("`{other}`: the camera is `sampled` or `front`")),
-        }
+        parse_named(s, &CameraChoice::ALL, CameraChoice::name, "camera")
     }
 }
 
@@ -653,10 +672,7 @@ pub fn synthesize(options: &SynthOptions) -> Result<SynthSummary> {
         "background": options.background,
         "loose_fraction": options.loose_fraction,
         "pose": options.pose.as_ref().map(BodyPose::to_json),
-        "camera": match options.camera {
-            CameraChoice::Sampled => "sampled",
-            CameraChoice::Front => "front",
-        },
+        "camera": options.camera.name(),
         "lighting": options.lighting.name(),
         "images": meta,
     });
