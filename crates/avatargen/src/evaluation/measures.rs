@@ -1,8 +1,10 @@
 //! Quick measures of how far a generator is along: the mask IoU between its renders and
 //! the posed bodies' silhouettes (does it follow the body?), the share of the body's
 //! silhouette it leaves see-through (holes), the colour-histogram distance between its
-//! images and real ones (has it learned the clothes' colours?), and the pixel diversity
-//! of many seeds at one label (does it use its latent?).
+//! images and real ones (has it learned the clothes' colours?), the detail inside the
+//! body beside the data's (does it draw garment edges, stripes and checks, or only
+//! flat colour?), and the pixel diversity of many seeds at one label (does it use its
+//! latent?).
 
 use crate::apps::cameras::turntable_cameras;
 use crate::data::posed::{iou, pose_labels, silhouette_mask};
@@ -34,6 +36,91 @@ pub struct Evaluation {
     pub body_opacity: f64,
     /// [`pixel_diversity`] of [`DIVERSITY_SEEDS`] seeds at the first entry's label.
     pub diversity: f64,
+    /// [`interior_detail`] of the final images inside the labels' body silhouettes.
+    pub interior: InteriorDetail,
+    /// The same of the raw neural renders (at the neural resolution).
+    pub interior_raw: InteriorDetail,
+    /// The same of the real images of the same labels (at the final resolution): what
+    /// `interior` should reach.
+    pub interior_real: InteriorDetail,
+}
+
+/// Pixels a point must lie inside a silhouette, along both axes, to count for
+/// [`interior_detail`]: far enough that no step crosses the outline.
+pub const INTERIOR_MARGIN: usize = 2;
+
+/// A luminance step (8-bit units) above which [`interior_detail`] counts an edge.
+pub const EDGE_STEP: f64 = 40.0;
+
+/// How much happens inside a body's outline: a generator that has learned only flat
+/// colour scores near 0 where the data has garment edges, stripes and checks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct InteriorDetail {
+    /// Mean over interior pixels of |ΔY| to the right neighbour plus |ΔY| to the one
+    /// below, Y the Rec. 601 luminance in 8-bit units (0–510).
+    pub gradient: f64,
+    /// Share of interior pixels whose step is above [`EDGE_STEP`].
+    pub edges: f64,
+    /// Interior pixels measured, over all images.
+    pub pixels: usize,
+}
+
+/// [`InteriorDetail`] of (B, 3, H, W) images in [−1, 1] over the pixels at least
+/// [`INTERIOR_MARGIN`] inside `silhouettes` (B row-major H × W masks), pooled over the
+/// images.
+pub fn interior_detail(images: &Tensor, silhouettes: &[Vec<bool>]) -> Result<InteriorDetail> {
+    let (b, c, h, w) = images.size4()?;
+    ensure!(c == 3, "interior detail needs RGB images, got {c} channels");
+    ensure!(
+        silhouettes.len() == b as usize,
+        "{} silhouettes for {b} images",
+        silhouettes.len()
+    );
+    let (h, w) = (h as usize, w as usize);
+    let weights = Tensor::from_slice(&[0.299f32, 0.587, 0.114]).view([1, 3, 1, 1]);
+    let luminance = ((images.to_device(Device::Cpu).to_kind(Kind::Float) + 1.0) * 127.5 * weights)
+        .sum_dim_intlist(1, false, Kind::Float);
+    let luminance = tensor_to_vec_f32(&luminance);
+    let m = INTERIOR_MARGIN as isize;
+    let mut detail = InteriorDetail::default();
+    let mut total = 0.0;
+    let mut edges = 0usize;
+    for (image, inside) in silhouettes.iter().enumerate() {
+        ensure!(
+            inside.len() == h * w,
+            "silhouette {image} has {} pixels, the image {}",
+            inside.len(),
+            h * w
+        );
+        let y_of = |y: usize, x: usize| luminance[(image * h + y) * w + x] as f64;
+        let at = |y: isize, x: isize| {
+            y >= 0
+                && x >= 0
+                && (y as usize) < h
+                && (x as usize) < w
+                && inside[y as usize * w + x as usize]
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let (yi, xi) = (y as isize, x as isize);
+                let interior = (-m..=m).all(|d| at(yi + d, xi) && at(yi, xi + d));
+                if !interior {
+                    continue;
+                }
+                // The margin keeps both neighbours inside the silhouette and the image.
+                let step =
+                    (y_of(y, x + 1) - y_of(y, x)).abs() + (y_of(y + 1, x) - y_of(y, x)).abs();
+                total += step;
+                edges += usize::from(step > EDGE_STEP);
+                detail.pixels += 1;
+            }
+        }
+    }
+    if detail.pixels > 0 {
+        detail.gradient = total / detail.pixels as f64;
+        detail.edges = edges as f64 / detail.pixels as f64;
+    }
+    Ok(detail)
 }
 
 /// Seeds [`evaluate`] renders at one label for its diversity figure.
@@ -352,16 +439,28 @@ pub fn evaluate(
     let masks = tensor_to_vec_f32(&out.mask);
     let labels: Vec<_> = entries.iter().map(|e| &e.label).collect();
     let posed = pose_labels(&context.model.to(Device::Cpu, Kind::Float), &labels)?;
+    let final_resolution = out.image.size()[3];
     let mut total_iou = 0.0;
     let mut coverage = Coverage::default();
+    let (mut raw_silhouettes, mut final_silhouettes) = (Vec::new(), Vec::new());
     for (i, (entry, body)) in entries.iter().zip(&posed).enumerate() {
-        let reference = silhouette_mask(&body.mesh, &entry.label.camera(), r)?;
+        let camera = entry.label.camera();
+        let reference = silhouette_mask(&body.mesh, &camera, r)?;
         let mask = &masks[i * r * r..(i + 1) * r * r];
         let rendered: Vec<bool> = mask.iter().map(|&m| m > 0.5).collect();
         total_iou += iou(&rendered, &reference);
         coverage.add(mask, &reference);
+        final_silhouettes.push(if final_resolution as usize == r {
+            reference.clone()
+        } else {
+            silhouette_mask(&body.mesh, &camera, final_resolution as usize)?
+        });
+        raw_silhouettes.push(reference);
     }
-    let real = dataset_images(dataset, entries.len())?;
+    let mut real = dataset_images(dataset, entries.len())?;
+    if real.size()[3] != final_resolution {
+        real = resize_bilinear_aa(&real, final_resolution);
+    }
     let seeds: Vec<u64> = (0..DIVERSITY_SEEDS as u64).collect();
     let at_label = images_at_label(
         generator,
@@ -383,6 +482,9 @@ pub fn evaluate(
         hole_fraction: coverage.holes as f64 / coverage.inside.max(1) as f64,
         body_opacity: coverage.opacity / coverage.inside.max(1) as f64,
         diversity: pixel_diversity(&at_label)?,
+        interior: interior_detail(&out.image, &final_silhouettes)?,
+        interior_raw: interior_detail(&out.raw_rgb, &raw_silhouettes)?,
+        interior_real: interior_detail(&real, &final_silhouettes)?,
     })
 }
 
@@ -403,6 +505,51 @@ mod tests {
         c.add(&[0.75], &[true]);
         assert_eq!((c.inside, c.holes), (4, 2));
         assert!((c.opacity - 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn interior_detail_by_hand() {
+        let opts = (Kind::Float, Device::Cpu);
+        // A 12 × 12 image whose body is the 8 × 8 block at rows and columns 2..10: with
+        // the margin of 2 its interior is the 4 × 4 block at 4..8.
+        let n = 12;
+        let block: Vec<bool> = (0..n * n)
+            .map(|i| (2..10).contains(&(i / n)) && (2..10).contains(&(i % n)))
+            .collect();
+        // Columns alternate black and white: every interior step is 255 across, 0 down.
+        let stripes = Tensor::arange(n as i64, opts)
+            .remainder(2.0)
+            .view([1, 1, 1, n as i64])
+            .expand([1, 3, n as i64, n as i64], false)
+            * 2.0
+            - 1.0;
+        let d = interior_detail(&stripes, std::slice::from_ref(&block)).unwrap();
+        assert_eq!(d.pixels, 16);
+        assert!((d.gradient - 255.0).abs() < 1e-3, "{d:?}");
+        assert_eq!(d.edges, 1.0);
+        // One flat colour inside, anything outside: no detail.
+        let flat = Tensor::rand([1, 3, n as i64, n as i64], opts) * 2.0 - 1.0;
+        let _ = flat.narrow(2, 2, 8).narrow(3, 2, 8).fill_(0.2);
+        let d = interior_detail(&flat, std::slice::from_ref(&block)).unwrap();
+        assert_eq!(d.pixels, 16);
+        assert!(d.gradient.abs() < 1e-3, "{d:?}");
+        // One vertical edge of 20 grey levels between columns 5 and 6 (below the edge
+        // threshold): the 4 pixels of column 5 step 20, the rest 0.
+        let edge = Tensor::zeros([1, 3, n as i64, n as i64], opts);
+        let _ = edge.narrow(3, 6, 6).fill_(20.0 / 127.5);
+        let d = interior_detail(&edge, std::slice::from_ref(&block)).unwrap();
+        assert!((d.gradient - 20.0 * 4.0 / 16.0).abs() < 1e-3, "{d:?}");
+        assert_eq!(d.edges, 0.0);
+        // Pooled over images: the stripes and the flat body, half the stripes' figure.
+        let both = Tensor::cat(&[&stripes, &flat], 0);
+        let d = interior_detail(&both, &[block.clone(), block.clone()]).unwrap();
+        assert_eq!(d.pixels, 32);
+        assert!((d.gradient - 127.5).abs() < 1e-3, "{d:?}");
+        // A body too thin for the margin has no interior.
+        let thin: Vec<bool> = (0..n * n).map(|i| (4..7).contains(&(i % n))).collect();
+        let d = interior_detail(&stripes, &[thin]).unwrap();
+        assert_eq!((d.pixels, d.gradient), (0, 0.0));
+        assert!(interior_detail(&stripes, &[]).is_err());
     }
 
     #[test]

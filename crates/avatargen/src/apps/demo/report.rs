@@ -37,8 +37,8 @@ pub fn demo_html(report: &DemoReport) -> Result<String> {
 <style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}img{{max-width:100%;image-rendering:pixelated}}td,th{{padding:2px 10px}}</style></head><body>\
 <h1>avatargen demo</h1><p>{images} synthetic clothed people at {res}², the <code>tiny</code> config trained for {minutes:.1} minutes on this machine.</p>\
 <h2>Training curves</h2>{curves}{evaluation}\
-<h2>Before and after training</h2><table><tr><th></th><th>before</th><th>after</th></tr>{iou}{holes}{colour}{diversity}</table>\
-<p>Mask IoU: rendered opacity &gt; 0.5 against the posed body's silhouette, over 8 labels. Holes: share of the silhouette's pixels rendered with opacity below 0.5. Colour distance: total variation between 4x4x4 RGB histograms of generated and training images (0 = same colours). Diversity: mean pairwise RMS distance (at 32², colours in [0, 1]) between {seeds} seeds rendered at the first training label; a generator that ignores its latent scores near 0.</p>\
+<h2>Before and after training</h2><table><tr><th></th><th>before</th><th>after</th></tr>{iou}{holes}{colour}{detail}{diversity}</table>\
+<p>Mask IoU: rendered opacity &gt; 0.5 against the posed body's silhouette, over 8 labels. Holes: share of the silhouette's pixels rendered with opacity below 0.5. Colour distance: total variation between 4x4x4 RGB histograms of generated and training images (0 = same colours). Detail inside the body: mean luminance step (8-bit units) between neighbouring pixels at least 2 px inside the body's silhouette, the training images' in brackets; flat colour scores near 0, garment edges, stripes and checks raise it. Diversity: mean pairwise RMS distance (at 32², colours in [0, 1]) between {seeds} seeds rendered at the first training label; a generator that ignores its latent scores near 0.</p>\
 <h2>Avatars</h2><p>Rows seeds, columns views (A-pose).</p><img src=\"avatars/grid.png\"><p><img src=\"avatars/turntable_seed0000.gif\" width=\"192\"> <img src=\"avatars/turntable_seed0001.gif\" width=\"192\"></p>\
 <h2>Re-posing</h2><img src=\"reposing.gif\" width=\"192\">\
 <h2>Animation</h2><p>Seed 0 driven by the built-in walk (<code>avatargen animate --motion walk --camera orbit</code>), rendered at {animation_fps:.1} frames a second from one synthesis of its tri-plane.</p><img src=\"animation/animation.gif\" width=\"192\"><img src=\"animation/frames.png\">\
@@ -70,6 +70,11 @@ pub fn demo_html(report: &DemoReport) -> Result<String> {
         iou = row("mask IoU", before.mask_iou, after.mask_iou),
         holes = row("holes in the body", before.hole_fraction, after.hole_fraction),
         colour = row("colour distance", before.colour_distance, after.colour_distance),
+        detail = row(
+            &format!("detail inside the body (training images: {:.1})", after.interior_real.gradient),
+            before.interior.gradient,
+            after.interior.gradient
+        ),
         diversity = row("diversity across seeds", before.diversity, after.diversity),
         seeds = crate::evaluation::DIVERSITY_SEEDS,
     ))
