@@ -20,7 +20,8 @@
 //! ```
 //! Flags (defaults): `--fit canonical|planes|synthesis` (planes), `--config NAME|FILE`
 //! (tiny), `--seed` (7) and `--person` (22) of the synthetic set, `--views` (32),
-//! `--steps` (400), `--lr` (1e-2), `--betas B1,B2` (0.9,0.999), `--batch` (4), `--out DIR`.
+//! `--steps` (400), `--lr` (1e-2; 2e-3 for `synthesis`), `--betas B1,B2` (0.9,0.999),
+//! `--batch` (4), `--out DIR`.
 
 use anyhow::{bail, ensure, Context, Result};
 use avatargen::config::Config;
@@ -98,7 +99,19 @@ fn parse_args() -> Result<Args> {
         person: number("person", take("person", "22"))?,
         views: number("views", take("views", "32"))?,
         steps: number("steps", take("steps", "400"))?,
-        lr: number("lr", take("lr", "1e-2"))?,
+        // Free planes take 1e-2; at that rate the synthesis's first Adam steps can
+        // saturate the colour decoder for good, depending on the seed.
+        lr: number(
+            "lr",
+            take(
+                "lr",
+                if fit == Fit::Synthesis {
+                    "2e-3"
+                } else {
+                    "1e-2"
+                },
+            ),
+        )?,
         betas,
         batch: number("batch", take("batch", "4"))?,
         out: PathBuf::from(take("out", "fit_one_person")),
