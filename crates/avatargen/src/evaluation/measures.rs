@@ -457,10 +457,14 @@ pub fn evaluate(
         });
         raw_silhouettes.push(reference);
     }
-    let mut real = dataset_images(dataset, entries.len())?;
-    if real.size()[3] != final_resolution {
-        real = resize_bilinear_aa(&real, final_resolution);
-    }
+    let real = dataset_images(dataset, entries.len())?;
+    // The colour histogram takes the real images as they are; the detail is compared at
+    // the generator's resolution.
+    let real_at_final = if real.size()[3] == final_resolution {
+        real.shallow_clone()
+    } else {
+        resize_bilinear_aa(&real, final_resolution)
+    };
     let seeds: Vec<u64> = (0..DIVERSITY_SEEDS as u64).collect();
     let at_label = images_at_label(
         generator,
@@ -484,7 +488,7 @@ pub fn evaluate(
         diversity: pixel_diversity(&at_label)?,
         interior: interior_detail(&out.image, &final_silhouettes)?,
         interior_raw: interior_detail(&out.raw_rgb, &raw_silhouettes)?,
-        interior_real: interior_detail(&real, &final_silhouettes)?,
+        interior_real: interior_detail(&real_at_final, &final_silhouettes)?,
     })
 }
 
