@@ -172,6 +172,13 @@ pub struct GeneratorConfig {
     /// turn it off for a checkpoint trained with it. Absent in older configs: on.
     #[serde(default = "default_true")]
     pub triplane_noise: bool,
+    /// The tri-plane's noise inputs are each layer's stored noise image in training
+    /// too, not fresh noise: one fixed per-texel input shared by every image, which the
+    /// styles learn to use. Where training draws fresh noise and pictures use the
+    /// stored image, a learnt strength becomes a mottle the discriminator never saw
+    /// (issue 17). Absent in older configs: off.
+    #[serde(default)]
+    pub triplane_noise_fixed: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -391,6 +398,7 @@ impl Config {
                 // "Why FD-VGG16 rose").
                 superres_noise: false,
                 triplane_noise: true,
+                triplane_noise_fixed: false,
             },
             // λ_Reg 10, λ_Eik 1e-3, λ_Minsurf 0.05, λ_Deform 10, λ_Prior 1.
             loss: LossConfig {
@@ -1028,6 +1036,7 @@ mod tests {
             ("loss", "blur_fade_kimg"),
             ("generator", "superres_noise"),
             ("generator", "triplane_noise"),
+            ("generator", "triplane_noise_fixed"),
         ] {
             value[section].as_object_mut().unwrap().remove(key).unwrap();
         }

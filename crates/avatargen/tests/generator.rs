@@ -360,3 +360,27 @@ fn triplane_noise_follows_the_config() {
     assert!(gap(&on_none, &planes(true, NoiseMode::Random)) > 1e-3);
     assert!(gap(&on_none, &planes(true, NoiseMode::Const)) > 1e-3);
 }
+
+/// With the tri-plane's noise fixed, training's fresh noise is the stored noise image:
+/// a model trains on the very tri-plane its pictures show.
+#[test]
+fn fixed_triplane_noise_is_the_stored_noise() {
+    use avatargen::stylegan::NoiseMode;
+    let mut config = small_config();
+    config.generator.triplane_noise = true;
+    config.generator.triplane_noise_fixed = true;
+    let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
+    common::set_noise_strengths(&model.vs, 0.5);
+    let g = &model.generator;
+    let ws = g.map(
+        &latent(5, 128).view([1, -1]),
+        &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
+        1.0,
+        false,
+    );
+    let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+    let stored = g.triplane(&ws, NoiseMode::Const);
+    assert_eq!(gap(&stored, &g.triplane(&ws, NoiseMode::Random)), 0.0);
+    assert_eq!(gap(&stored, &g.triplane(&ws, NoiseMode::Random)), 0.0);
+    assert!(gap(&stored, &g.triplane(&ws, NoiseMode::None)) > 1e-3);
+}

@@ -105,9 +105,15 @@ impl Generator {
     }
 
     /// The canonical tri-plane (B, 3, C, R, R) of ws. `noise` is ignored where the
-    /// config turns the tri-plane's noise off.
+    /// config turns the tri-plane's noise off, and fresh noise is the stored noise
+    /// where it fixes the noise.
     pub fn triplane(&self, ws: &Tensor, noise: NoiseMode) -> Tensor {
-        let noise = noise.if_enabled(self.config.generator.triplane_noise);
+        let g = &self.config.generator;
+        let noise = match noise {
+            NoiseMode::Random if g.triplane_noise_fixed => NoiseMode::Const,
+            other => other,
+        }
+        .if_enabled(g.triplane_noise);
         stage(Stage::Synthesis, || {
             let planes = self.synthesis.forward(ws, noise);
             let size = planes.size();
