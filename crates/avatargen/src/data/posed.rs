@@ -81,18 +81,21 @@ pub fn iou(a: &[bool], b: &[bool]) -> f64 {
 
 /// Pixels of `mask` with a 4-neighbour outside it (or on the image border).
 pub fn outline(mask: &[bool], width: usize) -> Vec<bool> {
-    let height = mask.len() / width;
-    let at = |x: isize, y: isize| {
-        x >= 0
-            && y >= 0
-            && (x as usize) < width
-            && (y as usize) < height
-            && mask[y as usize * width + x as usize]
-    };
+    let at = |x: isize, y: isize| mask_at(mask, width, x, y);
     (0..mask.len())
         .map(|i| {
             let (x, y) = ((i % width) as isize, (i / width) as isize);
             mask[i] && !(at(x - 1, y) && at(x + 1, y) && at(x, y - 1) && at(x, y + 1))
         })
         .collect()
+}
+
+/// Pixel (x, y) of a row-major mask `width` wide; outside the image reads as outside
+/// the mask, so callers may look one step past any edge.
+pub fn mask_at(mask: &[bool], width: usize, x: isize, y: isize) -> bool {
+    x >= 0
+        && y >= 0
+        && (x as usize) < width
+        && (y as usize) < mask.len() / width
+        && mask[y as usize * width + x as usize]
 }

@@ -7,7 +7,7 @@
 //! latent?).
 
 use crate::apps::cameras::turntable_cameras;
-use crate::data::posed::{iou, pose_labels, silhouette_mask};
+use crate::data::posed::{iou, mask_at, pose_labels, silhouette_mask};
 use crate::data::{Dataset, Entry, Label};
 use crate::model::neural_field::canonical_surface_points;
 use crate::model::{BodyContext, CameraLabel, GenerateOptions, Generator, GeneratorInput};
@@ -93,13 +93,7 @@ pub fn interior_detail(images: &Tensor, silhouettes: &[Vec<bool>]) -> Result<Int
             h * w
         );
         let y_of = |y: usize, x: usize| luminance[(image * h + y) * w + x] as f64;
-        let at = |y: isize, x: isize| {
-            y >= 0
-                && x >= 0
-                && (y as usize) < h
-                && (x as usize) < w
-                && inside[y as usize * w + x as usize]
-        };
+        let at = |y: isize, x: isize| mask_at(inside, w, x, y);
         for y in 0..h {
             for x in 0..w {
                 let (yi, xi) = (y as isize, x as isize);
