@@ -64,10 +64,23 @@ struct Args {
     out: PathBuf,
 }
 
+const USAGE: &str = "fit_one_person: can the generator draw one synthetic person?
+  --fit canonical|planes|synthesis  what is fitted (planes)
+  --config NAME|FILE                the generator's config (tiny)
+  --seed N --person N               which person of `data synth --seed N` (7, 22)
+  --views N                         poses and views fitted (32)
+  --steps N --batch N               Adam steps and views per step (400, 4)
+  --lr X --betas B1,B2              Adam (1e-2, or 2e-3 for synthesis; 0.9,0.999)
+  --out DIR                         where pairs.png goes (fit_one_person)";
+
 fn parse_args() -> Result<Args> {
     let mut flags: HashMap<String, String> = HashMap::new();
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
+        if flag == "--help" || flag == "-h" {
+            println!("{USAGE}");
+            std::process::exit(0);
+        }
         let name = flag
             .strip_prefix("--")
             .with_context(|| format!("expected a --flag, got {flag:?}"))?;
