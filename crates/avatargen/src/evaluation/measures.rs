@@ -77,10 +77,7 @@ pub fn interior_detail(images: &Tensor, silhouettes: &[Vec<bool>]) -> Result<Int
         silhouettes.len()
     );
     let (h, w) = (h as usize, w as usize);
-    let weights = Tensor::from_slice(&[0.299f32, 0.587, 0.114]).view([1, 3, 1, 1]);
-    let luminance = ((images.to_device(Device::Cpu).to_kind(Kind::Float) + 1.0) * 127.5 * weights)
-        .sum_dim_intlist(1, false, Kind::Float);
-    let luminance = tensor_to_vec_f32(&luminance);
+    let luminance = luminance_8bit(images);
     let m = INTERIOR_MARGIN as isize;
     let mut detail = InteriorDetail::default();
     let mut total = 0.0;
@@ -114,6 +111,99 @@ pub fn interior_detail(images: &Tensor, silhouettes: &[Vec<bool>]) -> Result<Int
         detail.gradient = total / detail.pixels as f64;
         detail.edges = edges as f64 / detail.pixels as f64;
     }
+    Ok(detail)
+}
+
+/// Rec. 601 luminance in 8-bit units of (B, 3, H, W) images in [−1, 1], row-major per
+/// image.
+fn luminance_8bit(images: &Tensor) -> Vec<f32> {
+    let weights = Tensor::from_slice(&[0.299f32, 0.587, 0.114]).view([1, 3, 1, 1]);
+    let luminance = ((images.to_device(Device::Cpu).to_kind(Kind::Float) + 1.0) * 127.5 * weights)
+        .sum_dim_intlist(1, false, Kind::Float);
+    tensor_to_vec_f32(&luminance)
+}
+
+/// Whether several images wear the same fine pattern: the fine detail of each (its
+/// luminance less the 3 × 3 mean around each pixel) over the pixels at least
+/// [`INTERIOR_MARGIN`] inside one silhouette, compared between images. A generator
+/// that paints one texture on every seed (a fixed noise image, a pattern baked into its
+/// weights) scores near 1 however its colours differ; different people near 0.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct SharedDetail {
+    /// Mean over pairs of images of the Pearson correlation of their fine detail (a
+    /// pair where either is flat counts 0).
+    pub correlation: f64,
+    /// RMS of the fine detail (8-bit luminance units), over the images: how much detail
+    /// the correlation is of.
+    pub amplitude: f64,
+    /// Interior pixels compared per image.
+    pub pixels: usize,
+}
+
+/// [`SharedDetail`] of (B ≥ 2, 3, H, W) images in [−1, 1] inside `silhouette` (one
+/// row-major H × W mask for all).
+pub fn shared_detail(images: &Tensor, silhouette: &[bool]) -> Result<SharedDetail> {
+    let (b, c, h, w) = images.size4()?;
+    ensure!(c == 3, "shared detail needs RGB images, got {c} channels");
+    ensure!(b >= 2, "shared detail needs at least two images, got {b}");
+    let (b, h, w) = (b as usize, h as usize, w as usize);
+    ensure!(
+        silhouette.len() == h * w,
+        "the silhouette has {} pixels, the images {}",
+        silhouette.len(),
+        h * w
+    );
+    let luminance = luminance_8bit(images);
+    let m = INTERIOR_MARGIN as isize;
+    let interior: Vec<(usize, usize)> = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (y, x)))
+        .filter(|&(y, x)| {
+            let (yi, xi) = (y as isize, x as isize);
+            (-m..=m)
+                .all(|d| mask_at(silhouette, w, xi + d, yi) && mask_at(silhouette, w, xi, yi + d))
+        })
+        .collect();
+    let mut detail = SharedDetail {
+        pixels: interior.len(),
+        ..Default::default()
+    };
+    if interior.is_empty() {
+        return Ok(detail);
+    }
+    // The margin keeps every 3 × 3 neighbourhood inside the image.
+    let fine: Vec<Vec<f64>> = (0..b)
+        .map(|image| {
+            let at = |y: usize, x: usize| luminance[(image * h + y) * w + x] as f64;
+            let values: Vec<f64> = interior
+                .iter()
+                .map(|&(y, x)| {
+                    let around: f64 = (y - 1..=y + 1)
+                        .flat_map(|yy| (x - 1..=x + 1).map(move |xx| (yy, xx)))
+                        .map(|(yy, xx)| at(yy, xx))
+                        .sum();
+                    at(y, x) - around / 9.0
+                })
+                .collect();
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            values.into_iter().map(|v| v - mean).collect()
+        })
+        .collect();
+    let norms: Vec<f64> = fine
+        .iter()
+        .map(|f| f.iter().map(|v| v * v).sum::<f64>().sqrt())
+        .collect();
+    let mut total = 0.0;
+    for i in 0..b {
+        for j in i + 1..b {
+            if norms[i] > 1e-9 && norms[j] > 1e-9 {
+                let dot: f64 = fine[i].iter().zip(&fine[j]).map(|(a, b)| a * b).sum();
+                total += dot / (norms[i] * norms[j]);
+            }
+        }
+    }
+    detail.correlation = total / (b * (b - 1) / 2) as f64;
+    detail.amplitude =
+        norms.iter().map(|n| n * n).sum::<f64>().sqrt() / ((b * interior.len()) as f64).sqrt();
     Ok(detail)
 }
 
@@ -269,6 +359,11 @@ pub struct DiversityReport {
     /// `generated`, the generator varies its samples through the noise, not z: the
     /// variety the discriminator sees in training is gone at a fixed noise.
     pub across_noise: f64,
+    /// [`shared_detail`] of the generated seeds inside the label's body silhouette.
+    pub shared_detail: SharedDetail,
+    /// The same of the dataset's images (resized to the generated ones), inside the
+    /// silhouettes all their labels share: what different people score.
+    pub shared_detail_real: SharedDetail,
     pub seeds: usize,
 }
 
@@ -326,8 +421,29 @@ pub fn diversity_report(
             device,
         )
     })?;
+    let real_images = dataset_images(dataset, seeds)?;
     let generated = pixel_diversity(&at.images)?;
-    let real = pixel_diversity(&dataset_images(dataset, seeds)?)?;
+    let real = pixel_diversity(&real_images)?;
+    let resolution = at.images.size()[3];
+    let real_images = if real_images.size()[3] == resolution {
+        real_images
+    } else {
+        resize_bilinear_aa(&real_images, resolution)
+    };
+    let entries = &dataset.entries()[..real_images.size()[0] as usize];
+    let labels: Vec<_> = entries.iter().map(|e| &e.label).collect();
+    let posed = pose_labels(&context.model.to(Device::Cpu, Kind::Float), &labels)?;
+    let mut silhouettes = entries
+        .iter()
+        .zip(&posed)
+        .map(|(e, body)| silhouette_mask(&body.mesh, &e.label.camera(), resolution as usize));
+    let first = silhouettes.next().expect("the dataset has an entry")?;
+    let mut common = first.clone();
+    for other in silhouettes {
+        for (c, o) in common.iter_mut().zip(other?) {
+            *c &= o;
+        }
+    }
     Ok(DiversityReport {
         generated,
         real,
@@ -344,6 +460,12 @@ pub fn diversity_report(
         surface_colour: surface_colour_diversity(generator, context, &at.planes),
         across_conditioning: pixel_diversity(&one_seed.images)?,
         across_noise: pixel_diversity(&noisy.images)?,
+        shared_detail: shared_detail(&at.images, &first)?,
+        shared_detail_real: if real_images.size()[0] >= 2 {
+            shared_detail(&real_images, &common)?
+        } else {
+            SharedDetail::default()
+        },
         seeds,
     })
 }
@@ -548,6 +670,63 @@ mod tests {
         let d = interior_detail(&stripes, &[thin]).unwrap();
         assert_eq!((d.pixels, d.gradient), (0, 0.0));
         assert!(interior_detail(&stripes, &[]).is_err());
+    }
+
+    #[test]
+    fn shared_detail_by_hand() {
+        tch::manual_seed(5);
+        let opts = (Kind::Float, Device::Cpu);
+        // A 40 × 40 image whose body is rows and columns 4..36: its interior with the
+        // margin of 2 is 6..34, 28 × 28 pixels.
+        let n = 40i64;
+        let body: Vec<bool> = (0..n * n)
+            .map(|i| (4..36).contains(&(i / n)) && (4..36).contains(&(i % n)))
+            .collect();
+        let grey = |pattern: &Tensor| pattern.view([1, 1, n, n]).expand([1, 3, n, n], false);
+        let p = Tensor::rand([n, n], opts) - 0.5;
+        let q = Tensor::rand([n, n], opts) - 0.5;
+        let colour = |r: f64, g: f64, b: f64| {
+            Tensor::from_slice(&[r as f32, g as f32, b as f32]).view([1, 3, 1, 1])
+        };
+        // One pattern at two strengths on two colours: the same detail.
+        let same = Tensor::cat(
+            &[
+                grey(&p) * 0.6 + colour(0.2, -0.3, 0.1),
+                grey(&p) * 0.2 + colour(-0.5, 0.4, 0.0),
+            ],
+            0,
+        );
+        let d = shared_detail(&same, &body).unwrap();
+        assert_eq!(d.pixels, 28 * 28);
+        assert!((d.correlation - 1.0).abs() < 1e-4, "{d:?}");
+        // The pattern against its negative.
+        let opposite = Tensor::cat(&[grey(&p) * 0.5, grey(&p) * -0.5], 0);
+        let d = shared_detail(&opposite, &body).unwrap();
+        assert!((d.correlation + 1.0).abs() < 1e-4, "{d:?}");
+        // Two independent patterns: the correlation of 784 independent pairs, whose
+        // standard deviation is about 0.036.
+        let independent = Tensor::cat(&[grey(&p), grey(&q)], 0);
+        let d = shared_detail(&independent, &body).unwrap();
+        assert!(d.correlation.abs() < 0.15, "{d:?}");
+        // Three images, two alike: pairs (1, ≈0, ≈0).
+        let three = Tensor::cat(&[grey(&p), grey(&p) * 0.3, grey(&q)], 0);
+        let d = shared_detail(&three, &body).unwrap();
+        assert!((d.correlation - 1.0 / 3.0).abs() < 0.1, "{d:?}");
+        // A checkerboard of ±0.5 (±63.75 grey levels): each pixel's 3 × 3 mean is a
+        // ninth of its own value, so its detail is ±8/9 of it, and the RMS 56.67.
+        let check = (Tensor::arange(n, opts).view([n, 1]) + Tensor::arange(n, opts).view([1, n]))
+            .remainder(2.0)
+            - 0.5;
+        let both = Tensor::cat(&[grey(&check), grey(&check) * -1.0], 0);
+        let d = shared_detail(&both, &body).unwrap();
+        assert!((d.amplitude - 63.75 * 8.0 / 9.0).abs() < 1e-2, "{d:?}");
+        assert!((d.correlation + 1.0).abs() < 1e-6, "{d:?}");
+        // Flat bodies have no detail to share.
+        let flat = Tensor::zeros([3, 3, n, n], opts) + colour(0.1, 0.2, 0.3);
+        let d = shared_detail(&flat, &body).unwrap();
+        assert_eq!((d.correlation, d.amplitude), (0.0, 0.0));
+        assert!(shared_detail(&grey(&p), &body).is_err());
+        assert!(shared_detail(&same, &body[..10]).is_err());
     }
 
     #[test]
