@@ -476,6 +476,9 @@ impl Config {
         // 12, 0.38 at 14) into a texel-sized mottle; the noise images being stored,
         // every seed wore the same one. The 14-kimg checkpoint rendered without its
         // noise scores 2.44 (issue 17; docs/evaluation.md, "The tri-plane's noise").
+        // With the stored images in training too (`triplane_noise_fixed`) FD-VGG16 ends
+        // a little lower, but every seed wears one texture: `shared_detail` 0.78 at 16
+        // kimg against the data's 0.17 ("A fixed noise image").
         g.triplane_noise = false;
         let t = &mut c.train;
         t.batch_size = 8;
