@@ -329,13 +329,15 @@ fn bodies_posed_on_another_thread_render_as_the_generators_own() {
 }
 
 /// With the tri-plane's noise off, the tri-plane is one function of w whatever noise is
-/// asked for; with it on, fresh noise changes it.
+/// asked for; with it on, fresh noise changes it; with it fixed, training's fresh noise
+/// is the stored noise image, so a model trains on the very tri-plane its pictures show.
 #[test]
 fn triplane_noise_follows_the_config() {
     use avatargen::stylegan::NoiseMode;
-    let planes = |noise_on: bool, mode: NoiseMode| {
+    let planes = |noise_on: bool, fixed: bool, mode: NoiseMode| {
         let mut config = small_config();
         config.generator.triplane_noise = noise_on;
+        config.generator.triplane_noise_fixed = fixed;
         let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
         common::set_noise_strengths(&model.vs, 0.5);
         let g = &model.generator;
@@ -348,39 +350,29 @@ fn triplane_noise_follows_the_config() {
         g.triplane(&ws, mode)
     };
     let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
-    let off_random = planes(false, NoiseMode::Random);
-    assert_eq!(gap(&off_random, &planes(false, NoiseMode::Const)), 0.0);
-    assert_eq!(gap(&off_random, &planes(false, NoiseMode::None)), 0.0);
-    let on_none = planes(true, NoiseMode::None);
+    let off_random = planes(false, false, NoiseMode::Random);
+    assert_eq!(
+        gap(&off_random, &planes(false, false, NoiseMode::Const)),
+        0.0
+    );
+    assert_eq!(
+        gap(&off_random, &planes(false, false, NoiseMode::None)),
+        0.0
+    );
+    assert_eq!(
+        gap(&off_random, &planes(false, true, NoiseMode::Random)),
+        0.0
+    );
+    let on_none = planes(true, false, NoiseMode::None);
     assert_eq!(
         gap(&off_random, &on_none),
         0.0,
         "the same weights without noise"
     );
-    assert!(gap(&on_none, &planes(true, NoiseMode::Random)) > 1e-3);
-    assert!(gap(&on_none, &planes(true, NoiseMode::Const)) > 1e-3);
-}
-
-/// With the tri-plane's noise fixed, training's fresh noise is the stored noise image:
-/// a model trains on the very tri-plane its pictures show.
-#[test]
-fn fixed_triplane_noise_is_the_stored_noise() {
-    use avatargen::stylegan::NoiseMode;
-    let mut config = small_config();
-    config.generator.triplane_noise = true;
-    config.generator.triplane_noise_fixed = true;
-    let model = LoadedGenerator::random_init(&config, 2, Device::Cpu).unwrap();
-    common::set_noise_strengths(&model.vs, 0.5);
-    let g = &model.generator;
-    let ws = g.map(
-        &latent(5, 128).view([1, -1]),
-        &Tensor::zeros([1, 25], (Kind::Float, Device::Cpu)),
-        1.0,
-        false,
-    );
-    let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
-    let stored = g.triplane(&ws, NoiseMode::Const);
-    assert_eq!(gap(&stored, &g.triplane(&ws, NoiseMode::Random)), 0.0);
-    assert_eq!(gap(&stored, &g.triplane(&ws, NoiseMode::Random)), 0.0);
-    assert!(gap(&stored, &g.triplane(&ws, NoiseMode::None)) > 1e-3);
+    let stored = planes(true, false, NoiseMode::Const);
+    assert!(gap(&on_none, &planes(true, false, NoiseMode::Random)) > 1e-3);
+    assert!(gap(&on_none, &stored) > 1e-3);
+    assert_eq!(gap(&stored, &planes(true, true, NoiseMode::Random)), 0.0);
+    assert_eq!(gap(&stored, &planes(true, true, NoiseMode::Const)), 0.0);
+    assert_eq!(gap(&on_none, &planes(true, true, NoiseMode::None)), 0.0);
 }
