@@ -18,10 +18,7 @@
 //! ```sh
 //! cargo run --release --example fit_one_person -- --fit synthesis --person 22 --out fit
 //! ```
-//! Flags (defaults): `--fit canonical|planes|synthesis` (planes), `--config NAME|FILE`
-//! (tiny), `--seed` (7) and `--person` (22) of the synthetic set, `--views` (32),
-//! `--steps` (400), `--lr` (1e-2; 2e-3 for `synthesis`), `--betas B1,B2` (0.9,0.999),
-//! `--batch` (4), `--out DIR`.
+//! `--help` lists the flags and their defaults.
 
 use anyhow::{bail, ensure, Context, Result};
 use avatargen::config::Config;

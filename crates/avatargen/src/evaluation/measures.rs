@@ -78,7 +78,6 @@ pub fn interior_detail(images: &Tensor, silhouettes: &[Vec<bool>]) -> Result<Int
     );
     let (h, w) = (h as usize, w as usize);
     let luminance = luminance_8bit(images);
-    let m = INTERIOR_MARGIN as isize;
     let mut detail = InteriorDetail::default();
     let mut total = 0.0;
     let mut edges = 0usize;
@@ -90,12 +89,9 @@ pub fn interior_detail(images: &Tensor, silhouettes: &[Vec<bool>]) -> Result<Int
             h * w
         );
         let y_of = |y: usize, x: usize| luminance[(image * h + y) * w + x] as f64;
-        let at = |y: isize, x: isize| mask_at(inside, w, x, y);
         for y in 0..h {
             for x in 0..w {
-                let (yi, xi) = (y as isize, x as isize);
-                let interior = (-m..=m).all(|d| at(yi + d, xi) && at(yi, xi + d));
-                if !interior {
+                if !is_interior(inside, w, x, y) {
                     continue;
                 }
                 // The margin keeps both neighbours inside the silhouette and the image.
@@ -112,6 +108,13 @@ pub fn interior_detail(images: &Tensor, silhouettes: &[Vec<bool>]) -> Result<Int
         detail.edges = edges as f64 / detail.pixels as f64;
     }
     Ok(detail)
+}
+
+/// Whether pixel (x, y) of a row-major mask `width` wide lies at least
+/// [`INTERIOR_MARGIN`] inside it along both axes.
+fn is_interior(mask: &[bool], width: usize, x: usize, y: usize) -> bool {
+    let (m, x, y) = (INTERIOR_MARGIN as isize, x as isize, y as isize);
+    (-m..=m).all(|d| mask_at(mask, width, x + d, y) && mask_at(mask, width, x, y + d))
 }
 
 /// Rec. 601 luminance in 8-bit units of (B, 3, H, W) images in [−1, 1], row-major per
@@ -154,14 +157,9 @@ pub fn shared_detail(images: &Tensor, silhouette: &[bool]) -> Result<SharedDetai
         h * w
     );
     let luminance = luminance_8bit(images);
-    let m = INTERIOR_MARGIN as isize;
     let interior: Vec<(usize, usize)> = (0..h)
         .flat_map(|y| (0..w).map(move |x| (y, x)))
-        .filter(|&(y, x)| {
-            let (yi, xi) = (y as isize, x as isize);
-            (-m..=m)
-                .all(|d| mask_at(silhouette, w, xi + d, yi) && mask_at(silhouette, w, xi, yi + d))
-        })
+        .filter(|&(y, x)| is_interior(silhouette, w, x, y))
         .collect();
     let mut detail = SharedDetail {
         pixels: interior.len(),
@@ -425,11 +423,7 @@ pub fn diversity_report(
     let generated = pixel_diversity(&at.images)?;
     let real = pixel_diversity(&real_images)?;
     let resolution = at.images.size()[3];
-    let real_images = if real_images.size()[3] == resolution {
-        real_images
-    } else {
-        resize_bilinear_aa(&real_images, resolution)
-    };
+    let real_images = resize_bilinear_aa(&real_images, resolution);
     let entries = &dataset.entries()[..real_images.size()[0] as usize];
     let labels: Vec<_> = entries.iter().map(|e| &e.label).collect();
     let posed = pose_labels(&context.model.to(Device::Cpu, Kind::Float), &labels)?;
@@ -576,11 +570,7 @@ pub fn evaluate(
     let real = dataset_images(dataset, entries.len())?;
     // The colour histogram takes the real images as they are; the detail is compared at
     // the generator's resolution.
-    let real_at_final = if real.size()[3] == final_resolution {
-        real.shallow_clone()
-    } else {
-        resize_bilinear_aa(&real, final_resolution)
-    };
+    let real_at_final = resize_bilinear_aa(&real, final_resolution);
     let seeds: Vec<u64> = (0..DIVERSITY_SEEDS as u64).collect();
     let at_label = images_at_label(
         generator,
