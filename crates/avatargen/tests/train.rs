@@ -417,6 +417,7 @@ fn resume_refuses_a_checkpoint_without_readable_counters() {
 fn metrics_at_snapshots_go_into_the_log_and_plot() {
     use avatargen::apps::evaluate::{curve_svg, read_evaluations};
     use avatargen::evaluation::Metric;
+    use avatargen::training::kept_best;
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
@@ -467,6 +468,59 @@ fn metrics_at_snapshots_go_into_the_log_and_plot() {
     assert_eq!(rows.len(), 3);
     let svg = curve_svg(&rows).unwrap();
     assert!(svg.contains("depth_body") && svg.contains("iou"));
+
+    // best.safetensors: the checkpoint of the trained snapshot (the untrained one has
+    // none) with the lowest depth_body, the first metric; resumed with iou first, the
+    // kept best was chosen by another metric and gives way to the highest iou after.
+    let best_of = |lines: &[serde_json::Value], metric: &str, lowest: bool| {
+        lines
+            .iter()
+            .filter(|l| l.get("evaluation").is_some() && l["kimg"].as_f64().unwrap() > 0.0)
+            .map(|l| {
+                let v = l["evaluation"][metric].as_f64().unwrap();
+                ((l["kimg"].as_f64().unwrap() * 1000.0).round() as u64, v)
+            })
+            .reduce(|a, b| {
+                let better = if lowest { b.1 < a.1 } else { b.1 > a.1 };
+                if better {
+                    b
+                } else {
+                    a
+                }
+            })
+            .unwrap()
+    };
+    let kept = |metric: &str| {
+        let path = out.join(avatargen::training::BEST_CHECKPOINT_FILE);
+        let meta = checkpoint::read_metadata(&path).unwrap();
+        assert_eq!(meta[avatargen::training::BEST_METRIC_KEY], metric);
+        let value: f64 = meta[avatargen::training::BEST_VALUE_KEY].parse().unwrap();
+        let images = Trainer::resume(&path, Device::Cpu).unwrap().images_seen;
+        (images, value)
+    };
+    let (images, value) = best_of(&lines, "depth_body", true);
+    assert_eq!(kept("depth_body"), (images, value));
+    // What a run resumed there takes up: only a best by its own first metric, from at
+    // most its own images.
+    assert_eq!(kept_best(&out, Metric::DepthBody, 16), Some(value));
+    assert_eq!(kept_best(&out, Metric::Iou, 16), None);
+    assert_eq!(kept_best(&out, Metric::DepthBody, images - 1), None);
+    let resumed = TrainOptions {
+        kimg: 8.0 * 4.0 / 1000.0,
+        resume: true,
+        evaluation: options.evaluation.clone().map(|mut e| {
+            e.metrics = vec![Metric::Iou, Metric::DepthBody];
+            e
+        }),
+        ..options.clone()
+    };
+    run(&resumed).unwrap();
+    let after: Vec<_> = read_metrics(&out)
+        .into_iter()
+        .filter(|l| l.get("evaluation").is_some() && l["kimg"].as_f64().unwrap() > 0.016)
+        .collect();
+    assert_eq!(after.len(), 2);
+    assert_eq!(kept("iou"), best_of(&after, "iou", false));
 }
 
 #[test]

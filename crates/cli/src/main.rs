@@ -108,7 +108,8 @@ struct TrainArgs {
     /// Dataset folder or .zip with dataset.json.
     #[arg(long)]
     data: PathBuf,
-    /// Run folder: checkpoint.safetensors, metrics.jsonl, snapshot PNGs.
+    /// Run folder: checkpoint.safetensors, metrics.jsonl, snapshot PNGs, and with
+    /// --metrics best.safetensors.
     #[arg(long)]
     out: PathBuf,
     /// `tiny` (the default), `micro` (for trying the pipeline), `paper` or a config JSON.
@@ -131,7 +132,9 @@ struct TrainArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Metrics at every snapshot, appended to metrics.jsonl (e.g. fd_vgg16,kid_vgg16;
-    /// names as for `eval`).
+    /// names as for `eval`). The checkpoint that scores best on the first of them is
+    /// kept as best.safetensors (lowest for distances and errors, highest for iou and
+    /// pck).
     #[arg(long)]
     metrics: Option<String>,
     /// Generated images per snapshot evaluation.

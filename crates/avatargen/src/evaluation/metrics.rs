@@ -112,6 +112,12 @@ impl Metric {
         }
     }
 
+    /// Whether a larger value is the better one (the overlaps; the distances and errors
+    /// are better small).
+    pub fn higher_is_better(self) -> bool {
+        matches!(self, Metric::Iou | Metric::Pck)
+    }
+
     /// Whether it works on two image folders (no labels, no geometry).
     pub fn on_images_alone(self) -> bool {
         self.features()

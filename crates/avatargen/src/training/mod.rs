@@ -23,7 +23,8 @@ pub mod trainer;
 
 pub use phases::StepMetrics;
 pub use run::{
-    move_run_aside, remove_stale_temporaries, run, tidy_log_for_resume, SnapshotEvaluation,
-    TrainEvaluation, TrainOptions, CHECKPOINT_FILE, METRICS_FILE,
+    kept_best, move_run_aside, remove_stale_temporaries, run, tidy_log_for_resume,
+    SnapshotEvaluation, TrainEvaluation, TrainOptions, BEST_CHECKPOINT_FILE, BEST_METRIC_KEY,
+    BEST_VALUE_KEY, CHECKPOINT_FILE, METRICS_FILE,
 };
 pub use trainer::Trainer;

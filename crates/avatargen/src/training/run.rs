@@ -21,6 +21,13 @@ use std::sync::Arc;
 use std::time::Instant;
 use tch::Device;
 
+/// The run folder's best checkpoint by the first snapshot metric: a whole checkpoint
+/// (it generates, evaluates and resumes like `checkpoint.safetensors`), whose metadata
+/// says which metric chose it and its value there.
+pub const BEST_CHECKPOINT_FILE: &str = "best.safetensors";
+pub const BEST_METRIC_KEY: &str = "best_metric";
+pub const BEST_VALUE_KEY: &str = "best_value";
+
 /// Images whose borders give the background colour of a fresh run.
 const BACKGROUND_SAMPLE: usize = 64;
 
@@ -72,6 +79,81 @@ pub struct SnapshotEvaluation {
     pub kimg: f64,
     pub evaluation: std::collections::BTreeMap<String, f64>,
     pub seconds: f64,
+}
+
+/// The value of the run folder `out`'s [`BEST_CHECKPOINT_FILE`] if `metric` chose it and
+/// it is from at most `images_seen` images: what a run resumed there compares with.
+/// None when there is none, it is unreadable, another metric chose it (a run resumed with
+/// other `--metrics`), or it is from past `images_seen` (a run restarted from an earlier
+/// checkpoint retraces that stretch).
+pub fn kept_best(out: &Path, metric: Metric, images_seen: u64) -> Option<f64> {
+    let metadata =
+        crate::training::checkpoint::read_metadata(&out.join(BEST_CHECKPOINT_FILE)).ok()?;
+    let chosen_by = metadata.get(BEST_METRIC_KEY)?;
+    let seen: u64 = metadata.get("images_seen")?.parse().ok()?;
+    let value: f64 = metadata.get(BEST_VALUE_KEY)?.parse().ok()?;
+    (chosen_by == metric.name() && seen <= images_seen && value.is_finite()).then_some(value)
+}
+
+/// Keeps [`BEST_CHECKPOINT_FILE`]: a GAN's curve can turn up late (docs/evaluation.md,
+/// "Past 16 kimg"), so the last checkpoint of a long run need not be its best.
+struct BestKeeper {
+    metric: Metric,
+    path: PathBuf,
+    /// The kept checkpoint's value; None: nothing kept that this run can compare with.
+    value: Option<f64>,
+}
+
+impl BestKeeper {
+    /// Takes up the run folder's [`kept_best`]; without one, the next snapshot replaces
+    /// whatever is there.
+    fn new(out: &Path, metric: Metric, images_seen: u64) -> Self {
+        BestKeeper {
+            metric,
+            path: out.join(BEST_CHECKPOINT_FILE),
+            value: kept_best(out, metric, images_seen),
+        }
+    }
+
+    /// Whether `value` beats the kept one (strictly: of equal scores the earlier stays).
+    fn beaten_by(&self, value: f64) -> bool {
+        value.is_finite()
+            && self.value.is_none_or(|best| {
+                if self.metric.higher_is_better() {
+                    value > best
+                } else {
+                    value < best
+                }
+            })
+    }
+
+    /// Writes the trainer as the best checkpoint if its snapshot's figure beats the kept
+    /// one.
+    fn offer(&mut self, trainer: &Trainer, line: &SnapshotEvaluation, data: &Path) -> Result<()> {
+        let Some(&value) = line.evaluation.get(self.metric.name()) else {
+            return Ok(());
+        };
+        if !self.beaten_by(value) {
+            return Ok(());
+        }
+        trainer.save_with(
+            &self.path,
+            data,
+            &[
+                (BEST_METRIC_KEY, self.metric.name().to_string()),
+                (BEST_VALUE_KEY, value.to_string()),
+            ],
+        )?;
+        tracing::info!(
+            "{}: {} {} at {} kimg",
+            self.path.display(),
+            self.metric.name(),
+            compact(value),
+            compact(line.kimg)
+        );
+        self.value = Some(value);
+        Ok(())
+    }
 }
 
 /// The networks, options and real features of a run's snapshot evaluations.
@@ -375,6 +457,13 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         (Some(spec), true) => Some(SnapshotEvaluator::new(spec, &trainer, &dataset)?),
         _ => None,
     };
+    let mut best = match (&options.evaluation, writer) {
+        (Some(spec), true) => spec
+            .metrics
+            .first()
+            .map(|&m| BestKeeper::new(&options.out, m, trainer.images_seen)),
+        _ => None,
+    };
     if let (Some(e), Some(log), 0) = (
         evaluator.as_mut(),
         metrics_file.as_mut(),
@@ -387,18 +476,29 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
     }
     // The run's last snapshot is skipped when a periodic one fell on the same image.
     let mut last_snapshot = None;
-    let mut snapshot = |trainer: &Trainer, log: &mut std::fs::File| -> Result<()> {
-        if last_snapshot == Some(trainer.images_seen) {
-            return Ok(());
-        }
-        last_snapshot = Some(trainer.images_seen);
-        write_snapshot(trainer, &fixed, &options.out)?;
-        if let Some(e) = evaluator.as_mut() {
+    // Each returns its evaluation, if any, so that the best checkpoint can follow.
+    let mut snapshot =
+        |trainer: &Trainer, log: &mut std::fs::File| -> Result<Option<SnapshotEvaluation>> {
+            if last_snapshot == Some(trainer.images_seen) {
+                return Ok(None);
+            }
+            last_snapshot = Some(trainer.images_seen);
+            write_snapshot(trainer, &fixed, &options.out)?;
+            let Some(e) = evaluator.as_mut() else {
+                return Ok(None);
+            };
             let line = e.evaluate(trainer, &dataset)?;
             evaluating.set(evaluating.get() + std::time::Duration::from_secs_f64(line.seconds));
             append_json_line(log, &metrics_path, &line)?;
+            Ok(Some(line))
+        };
+    // The checkpoint first: a best is never newer than the checkpoint a resume takes.
+    let mut checkpoint = |trainer: &Trainer, evaluated: Option<SnapshotEvaluation>| -> Result<()> {
+        trainer.save(&checkpoint_path, &options.data)?;
+        match (evaluated, best.as_mut()) {
+            (Some(line), Some(b)) => b.offer(trainer, &line, &options.data),
+            _ => Ok(()),
         }
-        Ok(())
     };
     // One batch ahead of the step, so that its bodies are posed during the step before.
     let mut batch = loader.next_batch()?;
@@ -446,15 +546,15 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
             metrics.sec_per_kimg
         ));
         if trainer.images_seen >= next_snapshot {
-            snapshot(&trainer, log)?;
-            trainer.save(&checkpoint_path, &options.data)?;
+            let evaluated = snapshot(&trainer, log)?;
+            checkpoint(&trainer, evaluated)?;
             next_snapshot += snapshot_every;
         }
     }
     bar.finish_and_clear();
     if let Some(log) = metrics_file.as_mut() {
-        snapshot(&trainer, log)?;
-        trainer.save(&checkpoint_path, &options.data)?;
+        let evaluated = snapshot(&trainer, log)?;
+        checkpoint(&trainer, evaluated)?;
     }
     if let Some(d) = &trainer.data_parallel {
         // The others wait for rank 0's last checkpoint, so that the job ends (and a
@@ -471,4 +571,29 @@ pub fn check_global_batch(batch: usize, world_size: usize) -> Result<()> {
         "--batch {batch} does not split evenly over {world_size} ranks: the global batch must be a positive multiple of the number of ranks (each rank takes --batch / ranks)"
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn keeper(metric: Metric, value: Option<f64>) -> BestKeeper {
+        BestKeeper {
+            metric,
+            path: PathBuf::new(),
+            value,
+        }
+    }
+
+    #[test]
+    fn the_best_is_the_lowest_distance_and_the_highest_overlap_strictly() {
+        let fd = keeper(Metric::FdVgg16, Some(2.0));
+        assert!(fd.beaten_by(1.9));
+        assert!(!fd.beaten_by(2.0) && !fd.beaten_by(2.1) && !fd.beaten_by(f64::NAN));
+        let iou = keeper(Metric::Iou, Some(0.5));
+        assert!(iou.beaten_by(0.6));
+        assert!(!iou.beaten_by(0.5) && !iou.beaten_by(0.4) && !iou.beaten_by(f64::INFINITY));
+        let none = keeper(Metric::DepthBody, None);
+        assert!(none.beaten_by(1e9) && !none.beaten_by(f64::NAN));
+    }
 }

@@ -204,6 +204,11 @@ impl Trainer {
     /// Everything needed to continue exactly: both generators, the discriminators, the
     /// optimiser moments, the counters and the config. `data` is recorded for people.
     pub fn save(&self, path: &Path, data: &Path) -> Result<()> {
+        self.save_with(path, data, &[])
+    }
+
+    /// As [`Trainer::save`], with `extra` entries in the checkpoint's metadata.
+    pub fn save_with(&self, path: &Path, data: &Path, extra: &[(&str, String)]) -> Result<()> {
         let mut tensors = named_variables(&self.ema_vs, GENERATOR_PREFIX);
         tensors.extend(named_variables(
             &self.generator_vs,
@@ -229,6 +234,7 @@ impl Trainer {
             ]
             .into_iter()
             .chain(self.data_labels.iter().map(|d| ("data_labels", d.clone())))
+            .chain(extra.iter().cloned())
             .collect::<Vec<_>>(),
         )?;
         checkpoint::save(path, &tensors, &metadata)
