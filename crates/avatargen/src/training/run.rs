@@ -87,10 +87,12 @@ pub struct SnapshotEvaluation {
 /// other `--metrics`), or it is from past `images_seen` (a run restarted from an earlier
 /// checkpoint retraces that stretch).
 pub fn kept_best(out: &Path, metric: Metric, images_seen: u64) -> Option<f64> {
-    let metadata =
-        crate::training::checkpoint::read_metadata(&out.join(BEST_CHECKPOINT_FILE)).ok()?;
+    let path = out.join(BEST_CHECKPOINT_FILE);
+    let metadata = crate::training::checkpoint::read_metadata(&path).ok()?;
+    let seen = super::trainer::TrainingCounters::parse(&metadata, &path)
+        .ok()?
+        .images_seen;
     let chosen_by = metadata.get(BEST_METRIC_KEY)?;
-    let seen: u64 = metadata.get("images_seen")?.parse().ok()?;
     let value: f64 = metadata.get(BEST_VALUE_KEY)?.parse().ok()?;
     (chosen_by == metric.name() && seen <= images_seen && value.is_finite()).then_some(value)
 }
@@ -457,13 +459,11 @@ pub fn run(options: &TrainOptions) -> Result<Trainer> {
         (Some(spec), true) => Some(SnapshotEvaluator::new(spec, &trainer, &dataset)?),
         _ => None,
     };
-    let mut best = match (&options.evaluation, writer) {
-        (Some(spec), true) => spec
-            .metrics
-            .first()
-            .map(|&m| BestKeeper::new(&options.out, m, trainer.images_seen)),
-        _ => None,
-    };
+    // The best follows the snapshot evaluations, by their first metric.
+    let mut best = evaluator
+        .as_ref()
+        .and_then(|e| e.options.metrics.first())
+        .map(|&m| BestKeeper::new(&options.out, m, trainer.images_seen));
     if let (Some(e), Some(log), 0) = (
         evaluator.as_mut(),
         metrics_file.as_mut(),
