@@ -596,4 +596,39 @@ mod tests {
         let none = keeper(Metric::DepthBody, None);
         assert!(none.beaten_by(1e9) && !none.beaten_by(f64::NAN));
     }
+
+    /// A figure in metrics.jsonl reads back as the one the best checkpoint keeps in its
+    /// metadata: serde_json's default float parsing is off by one ulp for about one value
+    /// in nine (0.09273563739855051 among them), its `float_roundtrip` feature is exact.
+    #[test]
+    fn a_logged_figure_reads_back_as_the_kept_one_bit_for_bit() {
+        let mut values = vec![0.09273563739855051, 1.72, 1e-300, 0.1 + 0.2];
+        let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+        values.extend((0..2000).map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 * 4.0
+        }));
+        for value in values {
+            let line = SnapshotEvaluation {
+                kimg: 0.016,
+                evaluation: [("depth_body".to_string(), value)].into(),
+                seconds: 0.5,
+            };
+            let read: SnapshotEvaluation =
+                serde_json::from_slice(&serde_json::to_vec(&line).unwrap()).unwrap();
+            let kept: f64 = value.to_string().parse().unwrap();
+            assert_eq!(
+                read.evaluation["depth_body"].to_bits(),
+                kept.to_bits(),
+                "{value}"
+            );
+            let as_value: serde_json::Value = serde_json::to_value(&line).unwrap();
+            let text = serde_json::to_string(&as_value).unwrap();
+            let back: serde_json::Value = serde_json::from_str(&text).unwrap();
+            let read = back["evaluation"]["depth_body"].as_f64().unwrap();
+            assert_eq!(read.to_bits(), kept.to_bits(), "{value}");
+        }
+    }
 }
