@@ -126,6 +126,11 @@ pub struct GeneratorConfig {
     /// Whether α is trained; off, it stays at `alpha_init`. Absent in older configs: on.
     #[serde(default = "default_true")]
     pub alpha_learnable: bool,
+    /// A floor on the learnt α, metres: after each generator step α is put back up to
+    /// it, so the gradient on α stays live (a clamp inside σ would stop it for good).
+    /// None: unbounded, the paper's. Absent in older configs: none.
+    #[serde(default)]
+    pub alpha_min: Option<f64>,
     /// Ray near/far come from the posed body's box grown by this margin, metres.
     pub ray_box_margin: f32,
     /// Samples farther than this outside the body skip the networks and count as empty.
@@ -381,6 +386,7 @@ impl Config {
                 sdf_residual: true,
                 alpha_init: 0.005,
                 alpha_learnable: true,
+                alpha_min: None,
                 ray_box_margin: 0.15,
                 cull_margin: 0.1,
                 cull_empty_samples: true,
@@ -786,6 +792,15 @@ impl Config {
         if g.alpha_init.is_nan() || g.alpha_init <= 0.0 {
             return Err("generator.alpha_init must be positive".into());
         }
+        if let Some(floor) = g.alpha_min {
+            if !(floor > 0.0 && floor <= g.alpha_init) {
+                return Err(format!(
+                    "generator.alpha_min must be positive and at most generator.alpha_init \
+                     ({}), not {floor}",
+                    g.alpha_init
+                ));
+            }
+        }
         if g.mapping_lr_multiplier.is_nan() || g.mapping_lr_multiplier <= 0.0 {
             return Err("generator.mapping_lr_multiplier must be positive".into());
         }
@@ -925,6 +940,19 @@ mod tests {
         let mut c = Config::tiny();
         c.generator.w_avg_beta = 1.0;
         assert!(c.validate().unwrap_err().contains("w_avg_beta"));
+        for floor in [0.0, f64::NAN, c.generator.alpha_init * 2.0] {
+            let mut c = Config::tiny();
+            c.generator.alpha_min = Some(floor);
+            assert!(c.validate().unwrap_err().contains("generator.alpha_min"));
+        }
+        // Older configs have no floor.
+        let mut json: serde_json::Value = serde_json::to_value(Config::tiny()).unwrap();
+        json["generator"]
+            .as_object_mut()
+            .unwrap()
+            .remove("alpha_min");
+        let back: Config = serde_json::from_value(json).unwrap();
+        assert_eq!(back.generator.alpha_min, None);
     }
 
     #[test]

@@ -133,13 +133,15 @@ fn twenty_steps_stay_finite_and_the_discriminator_learns() {
 }
 
 #[test]
-fn alpha_trains_unless_it_is_fixed() {
+fn alpha_trains_unless_it_is_fixed_and_stays_above_its_floor() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
-    let alphas = |learnable: bool| {
-        edited_micro_run(&data, dir.path(), &format!("run_{learnable}"), 3, |c| {
-            c.generator.alpha_learnable = learnable
+    let alphas = |learnable: bool, floor: Option<f64>| {
+        let name = format!("run_{learnable}_{floor:?}");
+        edited_micro_run(&data, dir.path(), &name, 3, |c| {
+            c.generator.alpha_learnable = learnable;
+            c.generator.alpha_min = floor;
         })
         .iter()
         .map(|m| m["alpha"].as_f64().unwrap())
@@ -147,10 +149,40 @@ fn alpha_trains_unless_it_is_fixed() {
     };
     let init = Config::micro().generator.alpha_init;
     // The logged α is the one the step rendered with, in float32.
-    let fixed = alphas(false);
+    let fixed = alphas(false, None);
     assert!(fixed.iter().all(|a| (a - init).abs() < 1e-9), "{fixed:?}");
-    let trained = alphas(true);
+    let trained = alphas(true, None);
     assert!((trained[2] - init).abs() > 1e-7, "{trained:?}");
+    // A floor that no step reaches changes nothing.
+    let above = alphas(true, Some(init * 0.5));
+    assert_eq!(above, trained);
+    // A learnt α below the floor (as a long run's falls) is put back up to it by each
+    // step: runs resumed from a checkpoint whose α is half the floor.
+    let resumed_below = |floor: Option<f64>| {
+        let out = dir.path().join(format!("below_{floor:?}"));
+        std::fs::create_dir_all(&out).unwrap();
+        let mut config = micro_config();
+        config.generator.alpha_min = floor;
+        let trainer = Trainer::new(&config, 5, Device::Cpu).unwrap();
+        tch::no_grad(|| {
+            let mut log_alpha = trainer.generator.field.log_alpha.shallow_clone();
+            let _ = log_alpha.fill_((init / 2.0).ln());
+        });
+        trainer
+            .save(&out.join(avatargen::training::CHECKPOINT_FILE), &data)
+            .unwrap();
+        run(&micro_run(&data, &out, 2, true)).unwrap();
+        read_metrics(&out)
+            .iter()
+            .map(|m| m["alpha"].as_f64().unwrap())
+            .collect::<Vec<_>>()
+    };
+    let free = resumed_below(None);
+    assert!(free.iter().all(|&a| a < init * 0.6), "{free:?}");
+    // The first step lands on the floor; from there α is free to rise again.
+    let held = resumed_below(Some(init));
+    assert!((held[0] - init).abs() < 1e-9, "{held:?}");
+    assert!(held.iter().all(|&a| a >= init * (1.0 - 1e-7)), "{held:?}");
 }
 
 #[test]

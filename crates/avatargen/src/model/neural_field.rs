@@ -66,6 +66,16 @@ impl NeuralField {
         self.log_alpha.exp()
     }
 
+    /// Puts a learnt α below `alpha_min` back up to it (a projection after the
+    /// optimiser's step; the EMA of values at or above the floor stays there too).
+    pub fn hold_alpha_floor(&self) {
+        if let (true, Some(floor)) = (self.cfg.alpha_learnable, self.cfg.alpha_min) {
+            tch::no_grad(|| {
+                let _ = self.log_alpha.shallow_clone().clamp_min_(floor.ln());
+            });
+        }
+    }
+
     /// σ, d and f at canonical points (M, 3) with guiding body SDF d_o (M,) (zeros
     /// when guidance is off), from one body's tri-plane (1, 3, C, R, R).
     pub fn decode(
@@ -272,6 +282,37 @@ mod tests {
     use super::*;
     use avatargen_body::BodyModel;
     use tch::{Device, Kind};
+
+    #[test]
+    fn the_alpha_floor_lifts_a_learnt_alpha_below_it_and_leaves_the_rest() {
+        let mut config = Config::micro();
+        config.generator.alpha_min = Some(0.003);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let field = NeuralField::new(vs.root(), &config);
+        let set_alpha = |alpha: f64| {
+            tch::no_grad(|| {
+                let _ = field.log_alpha.shallow_clone().fill_(alpha.ln());
+            })
+        };
+        let alpha = || field.alpha().double_value(&[0]);
+        for (before, after) in [(0.001, 0.003), (0.0029, 0.003), (0.004, 0.004)] {
+            set_alpha(before);
+            field.hold_alpha_floor();
+            assert!((alpha() - after).abs() < 1e-9, "{before}: {}", alpha());
+        }
+        // Still a trained variable: the projection changes its value, not its role.
+        assert!(field.log_alpha.requires_grad());
+        // A fixed α is its own value; the floor does not touch it.
+        config.generator.alpha_learnable = false;
+        config.generator.alpha_init = 0.003;
+        let vs = nn::VarStore::new(Device::Cpu);
+        let fixed = NeuralField::new(vs.root(), &config);
+        tch::no_grad(|| {
+            let _ = fixed.log_alpha.shallow_clone().fill_(0.002f64.ln());
+        });
+        fixed.hold_alpha_floor();
+        assert!((fixed.alpha().double_value(&[0]) - 0.002).abs() < 1e-9);
+    }
 
     #[test]
     fn residual_sdf_is_the_raw_prediction_plus_the_body_sdf() {

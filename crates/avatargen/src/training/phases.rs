@@ -461,6 +461,7 @@ impl Trainer {
             d.average_buffers(&self.generator_vs)?;
         }
         self.adam_g.update(&self.generator_vs);
+        self.generator.field.hold_alpha_floor();
         let seconds_generator = started.elapsed().as_secs_f64();
 
         // Discriminator phases.
