@@ -488,10 +488,10 @@ impl Config {
         g.triplane_noise = false;
         // The learnt α falls with the steps, and past 10 kimg FD-VGG16 turned up as it
         // passed about 2.2e-3 at every batch tried (2, 4 and 8), the geometry breaking
-        // near 1.7e-3. Held at 3e-3 (batch 4 from 6 kimg) it kept falling to 16 kimg:
-        // 1.60 with 256 images, where unheld it rose from 1.83 at 8 to 2.20 at 14. It
+        // near 1.7e-3. Held at 3e-3 (batch 4 from 6 kimg) it kept falling to 17 kimg:
+        // 1.54 with 256 images, where unheld it rose from 1.83 at 8 to 2.20 at 14. It
         // binds only late (at batch 8 α reaches 3e-3 near 10 kimg), but the holes grow
-        // (3.4% at 16 kimg) (issue 17; docs/evaluation.md, "α held").
+        // (3.4% at 17 kimg) (issue 17; docs/evaluation.md, "α held").
         g.alpha_min = Some(3e-3);
         let t = &mut c.train;
         t.batch_size = 8;

@@ -148,7 +148,7 @@ fn alpha_trains_unless_it_is_fixed_and_stays_above_its_floor() {
         .collect::<Vec<_>>()
     };
     let init = Config::micro().generator.alpha_init;
-    // The logged α is the one the step rendered with, in float32.
+    // The logged α is the one after the step's update, in float32.
     let fixed = alphas(false, None);
     assert!(fixed.iter().all(|a| (a - init).abs() < 1e-9), "{fixed:?}");
     let trained = alphas(true, None);

@@ -616,19 +616,16 @@ mod tests {
                 evaluation: [("depth_body".to_string(), value)].into(),
                 seconds: 0.5,
             };
-            let read: SnapshotEvaluation =
-                serde_json::from_slice(&serde_json::to_vec(&line).unwrap()).unwrap();
+            // Written as append_json_line writes it, read as read_evaluations reads it.
+            let text = serde_json::to_vec(&line).unwrap();
+            let parsed: serde_json::Value = serde_json::from_slice(&text).unwrap();
+            let read: SnapshotEvaluation = serde_json::from_value(parsed).unwrap();
             let kept: f64 = value.to_string().parse().unwrap();
             assert_eq!(
                 read.evaluation["depth_body"].to_bits(),
                 kept.to_bits(),
                 "{value}"
             );
-            let as_value: serde_json::Value = serde_json::to_value(&line).unwrap();
-            let text = serde_json::to_string(&as_value).unwrap();
-            let back: serde_json::Value = serde_json::from_str(&text).unwrap();
-            let read = back["evaluation"]["depth_body"].as_f64().unwrap();
-            assert_eq!(read.to_bits(), kept.to_bits(), "{value}");
         }
     }
 }
