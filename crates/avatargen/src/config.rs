@@ -200,6 +200,12 @@ pub struct LossConfig {
     pub prior_space: PriorSpace,
     /// κ of w(x) = exp(−d_o²/κ), metres².
     pub prior_kappa: f64,
+    /// Weight of the body-enclosure term, mean w(x) max(0, d − d_o) with the prior's w
+    /// and target ([`crate::training::losses::body_enclosure`]): the clothed surface may
+    /// leave the body outwards but not inwards. Not in the paper, 0 there. Absent in
+    /// older configs: 0.
+    #[serde(default)]
+    pub enclosure: f64,
     /// Weight of the appearance-diversity term: MSGAN's mode seeking on the raw renders
     /// of pairs of seeds at one label ([`crate::training::losses::appearance_diversity`];
     /// on, the fakes of a batch come in such pairs). Not in the paper, 0 there. Absent in
@@ -418,6 +424,7 @@ impl Config {
                 body_sdf_prior: true,
                 prior_space: PriorSpace::Observation,
                 prior_kappa: 0.01,
+                enclosure: 0.0,
                 appearance_diversity: 0.0,
                 appearance_diversity_cap: default_appearance_diversity_cap(),
                 blur_sigma: 0.0,
@@ -646,7 +653,7 @@ impl Config {
             }
         }
         // (name, value, lowest, highest, whether the lowest itself is allowed)
-        let reals: [(&str, f64, f64, f64, bool); 26] = [
+        let reals: [(&str, f64, f64, f64, bool); 27] = [
             (
                 "generator.mapping_lr_multiplier",
                 g.mapping_lr_multiplier,
@@ -704,6 +711,7 @@ impl Config {
             ("loss.deformation", l.deformation, 0.0, 1e6, true),
             ("loss.prior", l.prior, 0.0, 1e6, true),
             ("loss.prior_kappa", l.prior_kappa, 0.0, 1e3, false),
+            ("loss.enclosure", l.enclosure, 0.0, 1e6, true),
             (
                 "loss.appearance_diversity",
                 l.appearance_diversity,
@@ -1075,6 +1083,7 @@ mod tests {
             ("generator", "superres_noise"),
             ("generator", "triplane_noise"),
             ("generator", "triplane_noise_fixed"),
+            ("loss", "enclosure"),
         ] {
             value[section].as_object_mut().unwrap().remove(key).unwrap();
         }
@@ -1085,6 +1094,8 @@ mod tests {
         // One from before the discriminator's blur, without it.
         expected.loss.blur_sigma = 0.0;
         expected.loss.blur_fade_kimg = 0.0;
+        // One from before the enclosure term, without it.
+        expected.loss.enclosure = 0.0;
         // And with noise in the super-resolution.
         expected.generator.superres_noise = true;
         expected.generator.triplane_noise = true;

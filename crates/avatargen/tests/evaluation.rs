@@ -450,3 +450,65 @@ fn two_folders_a_set_against_itself_and_against_noise() {
         evaluate_folders(&real, &same, &[Metric::DepthBody], &networks, &kid, &hidden).is_err()
     );
 }
+
+/// `src` copied into `dst` file by file (one level of sub-folders, as a synthetic set).
+fn copy_dataset(src: &Path, dst: &Path) {
+    for entry in std::fs::read_dir(src).unwrap() {
+        let path = entry.unwrap().path();
+        let to = dst.join(path.file_name().unwrap());
+        if path.is_dir() {
+            std::fs::create_dir_all(&to).unwrap();
+            for file in std::fs::read_dir(&path).unwrap() {
+                let file = file.unwrap().path();
+                std::fs::copy(&file, to.join(file.file_name().unwrap())).unwrap();
+            }
+        } else {
+            std::fs::copy(&path, &to).unwrap();
+        }
+    }
+}
+
+#[test]
+fn the_measures_set_the_datas_own_masks_beside_the_generators_holes() {
+    let loaded = LoadedGenerator::random_init(&Config::tiny(), 0, Device::Cpu).unwrap();
+    let measure = |dir: &Path| {
+        let dataset = Dataset::open(dir, &OpenOptions::default()).unwrap();
+        avatargen::evaluation::evaluate(
+            &loaded.generator,
+            &loaded.context,
+            &dataset,
+            4,
+            Device::Cpu,
+        )
+        .unwrap()
+    };
+    // A synthetic person covers the body under the clothes: only the antialiased
+    // outline's pixels fall to 0.5 or below, and none inside it.
+    let own = measure(synthetic());
+    let (holes, inside) = (
+        own.real_hole_fraction.unwrap(),
+        own.real_interior_hole_fraction.unwrap(),
+    );
+    assert!(holes < 0.02, "the data's holes {holes}");
+    assert_eq!(inside, 0.0);
+    // Each image's mask is set against its own label: two swapped, the others' bodies
+    // show through.
+    let swapped = tempfile::tempdir().unwrap();
+    copy_dataset(synthetic(), swapped.path());
+    let masks = swapped.path().join("masks");
+    let (a, b) = (masks.join("00000000.png"), masks.join("00000001.png"));
+    std::fs::rename(&a, masks.join("t.png")).unwrap();
+    std::fs::rename(&b, &a).unwrap();
+    std::fs::rename(masks.join("t.png"), &b).unwrap();
+    let crossed = measure(swapped.path()).real_hole_fraction.unwrap();
+    assert!(
+        crossed > 0.05 + holes,
+        "swapped masks {crossed} against {holes}"
+    );
+    // The generator's own figures do not depend on the masks; a set without them has
+    // no reference.
+    std::fs::remove_dir_all(&masks).unwrap();
+    let without = measure(swapped.path());
+    assert_eq!(without.real_hole_fraction, None);
+    assert_eq!(without.hole_fraction, own.hole_fraction);
+}

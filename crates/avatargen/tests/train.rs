@@ -186,6 +186,41 @@ fn alpha_trains_unless_it_is_fixed_and_stays_above_its_floor() {
 }
 
 #[test]
+fn the_generator_loss_is_its_weighted_terms_and_the_enclosure_term_is_one_of_them() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let weight = 5.0;
+    let without = edited_micro_run(&data, dir.path(), "without", 2, |c| c.loss.enclosure = 0.0);
+    let with = edited_micro_run(&data, dir.path(), "with", 2, |c| c.loss.enclosure = weight);
+    let l = micro_config().loss;
+    for (rows, enclosure) in [(&without, 0.0), (&with, weight)] {
+        for m in rows.iter() {
+            let v = |key: &str| m[key].as_f64().unwrap();
+            let total = v("adversarial_g")
+                + l.eikonal * v("eikonal")
+                + l.minimal_surface * v("minimal_surface")
+                + l.deformation * v("deformation")
+                + l.prior * v("prior")
+                + enclosure * v("enclosure")
+                + l.appearance_diversity * v("appearance_diversity");
+            assert!(
+                (v("generator") - total).abs() <= 1e-5 * (1.0 + total.abs()),
+                "generator {} against its terms' {total}: {m}",
+                v("generator")
+            );
+        }
+    }
+    // Off, the term is not computed; on, the untrained field's surface, a small
+    // residual about the body's, dips inside it somewhere and pays.
+    assert!(without.iter().all(|m| m["enclosure"].as_f64() == Some(0.0)));
+    assert!(with[0]["enclosure"].as_f64().unwrap() > 0.0, "{}", with[0]);
+    // The first step renders the same fakes either way: only what is optimised differs.
+    assert_eq!(with[0]["adversarial_g"], without[0]["adversarial_g"]);
+    assert_eq!(with[0]["prior"], without[0]["prior"]);
+}
+
+#[test]
 fn the_discriminators_blur_changes_what_it_judges_not_what_is_rendered_and_fades() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();

@@ -340,8 +340,9 @@ enum EvalWhat {
         #[arg(long)]
         out: PathBuf,
     },
-    /// The demo's measures of a checkpoint on a dataset: mask IoU, holes in the body,
-    /// colour distance, diversity across seeds (JSON).
+    /// The demo's measures of a checkpoint on a dataset: mask IoU, holes in the body
+    /// (all of its silhouette, its interior, and the data's own masks' where the set has
+    /// them), colour distance, diversity across seeds (JSON).
     Measures {
         #[command(flatten)]
         model: ModelSource,

@@ -13,7 +13,7 @@ use crate::model::neural_field::canonical_surface_points;
 use crate::model::{BodyContext, CameraLabel, GenerateOptions, Generator, GeneratorInput};
 use crate::stylegan::upfirdn::resize_bilinear_aa;
 use crate::stylegan::NoiseMode;
-use anyhow::{ensure, Result};
+use anyhow::{ensure, Context, Result};
 use avatargen_body::tensors::tensor_to_vec_f32;
 use tch::{Device, Kind, Tensor};
 
@@ -30,6 +30,16 @@ pub struct Evaluation {
     /// Share of the body silhouettes' pixels rendered with opacity below 0.5: holes and
     /// speckles inside the body.
     pub hole_fraction: f64,
+    /// The same over the silhouettes' pixels at least [`INTERIOR_MARGIN`] inside their
+    /// outlines: see-through inside the body, which a thinner outline does not reach.
+    /// At 64² a limb is a few pixels wide and an outline one pixel off is a large share
+    /// of the silhouette, so `hole_fraction` alone cannot tell the two apart.
+    pub interior_hole_fraction: f64,
+    /// Both shares for the data's own masks (`masks/` beside `images/`, as `data synth`
+    /// writes them) over the same silhouettes: what an outline drawn as the data's
+    /// scores. None for a dataset without masks.
+    pub real_hole_fraction: Option<f64>,
+    pub real_interior_hole_fraction: Option<f64>,
     /// Mean rendered opacity over the body silhouettes' pixels (1: opaque throughout). A
     /// body that is opaque enough to pass the 0.5 of `hole_fraction` can still let the
     /// background through, which washes its colours out.
@@ -508,19 +518,65 @@ pub struct Coverage {
     pub holes: usize,
     /// Sum of the rendered opacity over the silhouette's pixels.
     pub opacity: f64,
+    /// Silhouette pixels at least [`INTERIOR_MARGIN`] inside the outline, and those of
+    /// them rendered with opacity ≤ 0.5.
+    pub interior: usize,
+    pub interior_holes: usize,
 }
 
 impl Coverage {
-    /// `mask` (opacity per pixel) over `silhouette` (same pixels), added to `self`.
-    pub fn add(&mut self, mask: &[f32], silhouette: &[bool]) {
-        for (&m, &inside) in mask.iter().zip(silhouette) {
+    /// `mask` (opacity per pixel) over `silhouette` (the same pixels, row-major, `width`
+    /// wide), added to `self`.
+    pub fn add(&mut self, mask: &[f32], silhouette: &[bool], width: usize) {
+        for (i, (&m, &inside)) in mask.iter().zip(silhouette).enumerate() {
             if inside {
+                let hole = usize::from(m <= 0.5);
                 self.inside += 1;
-                self.holes += usize::from(m <= 0.5);
+                self.holes += hole;
                 self.opacity += m as f64;
+                if is_interior(silhouette, width, i % width, i / width) {
+                    self.interior += 1;
+                    self.interior_holes += hole;
+                }
             }
         }
     }
+}
+
+/// The coverage masks of `entries` (`masks/NAME` for an image `images/NAME`) as
+/// opacities in [0, 1] at `resolution`², row-major; None when any has none.
+fn dataset_masks(
+    dataset: &Dataset,
+    entries: &[&Entry],
+    resolution: usize,
+) -> Result<Option<Vec<Vec<f32>>>> {
+    let mut reader = dataset.reader()?;
+    let mut masks = Vec::with_capacity(entries.len());
+    for entry in entries {
+        let Some(name) = entry.name.strip_prefix("images/") else {
+            return Ok(None);
+        };
+        let name = format!("masks/{name}");
+        let Some(bytes) = reader.read(&name).map_err(anyhow::Error::msg)? else {
+            return Ok(None);
+        };
+        let where_ = || format!("{}: {name}", dataset.path().display());
+        let mask = image::load_from_memory(&bytes)
+            .with_context(|| format!("{} is not a readable image", where_()))?
+            .to_luma8();
+        let mask = if mask.dimensions() == (resolution as u32, resolution as u32) {
+            mask
+        } else {
+            image::imageops::resize(
+                &mask,
+                resolution as u32,
+                resolution as u32,
+                image::imageops::FilterType::Triangle,
+            )
+        };
+        masks.push(mask.pixels().map(|p| p.0[0] as f32 / 255.0).collect());
+    }
+    Ok(Some(masks))
 }
 
 /// Renders seeds 0..n with the labels of the first n entries and compares.
@@ -552,6 +608,8 @@ pub fn evaluate(
     let final_resolution = out.image.size()[3];
     let mut total_iou = 0.0;
     let mut coverage = Coverage::default();
+    let real_masks = dataset_masks(dataset, &entries, r)?;
+    let mut real_coverage = Coverage::default();
     let (mut raw_silhouettes, mut final_silhouettes) = (Vec::new(), Vec::new());
     for (i, (entry, body)) in entries.iter().zip(&posed).enumerate() {
         let camera = entry.label.camera();
@@ -559,7 +617,10 @@ pub fn evaluate(
         let mask = &masks[i * r * r..(i + 1) * r * r];
         let rendered: Vec<bool> = mask.iter().map(|&m| m > 0.5).collect();
         total_iou += iou(&rendered, &reference);
-        coverage.add(mask, &reference);
+        coverage.add(mask, &reference, r);
+        if let Some(real) = &real_masks {
+            real_coverage.add(&real[i], &reference, r);
+        }
         final_silhouettes.push(if final_resolution as usize == r {
             reference.clone()
         } else {
@@ -590,6 +651,13 @@ pub fn evaluate(
             &colour_histogram(&real),
         ),
         hole_fraction: coverage.holes as f64 / coverage.inside.max(1) as f64,
+        interior_hole_fraction: coverage.interior_holes as f64 / coverage.interior.max(1) as f64,
+        real_hole_fraction: real_masks
+            .as_ref()
+            .map(|_| real_coverage.holes as f64 / real_coverage.inside.max(1) as f64),
+        real_interior_hole_fraction: real_masks
+            .as_ref()
+            .map(|_| real_coverage.interior_holes as f64 / real_coverage.interior.max(1) as f64),
         body_opacity: coverage.opacity / coverage.inside.max(1) as f64,
         diversity: pixel_diversity(&at_label)?,
         interior: interior_detail(&out.image, &final_silhouettes)?,
@@ -609,12 +677,57 @@ mod tests {
         c.add(
             &[1.0, 0.5, 0.0, 0.25, 0.9],
             &[true, true, false, true, false],
+            5,
         );
         assert_eq!((c.inside, c.holes), (3, 2));
         assert!((c.opacity - 1.75).abs() < 1e-12);
-        c.add(&[0.75], &[true]);
+        // A row of one pixel has no interior.
+        assert_eq!((c.interior, c.interior_holes), (0, 0));
+        c.add(&[0.75], &[true], 1);
         assert_eq!((c.inside, c.holes), (4, 2));
         assert!((c.opacity - 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn coverage_tells_a_thinner_outline_from_a_hole_inside() {
+        // A 9 × 9 body with the margin of 2: its interior is the 5 × 5 block at 2..7.
+        let n = 9;
+        let body = vec![true; n * n];
+        let ring = |i: usize| !((2..7).contains(&(i / n)) && (2..7).contains(&(i % n)));
+        // The outline rendered one pixel thin all round: 32 holes, none inside.
+        let thin: Vec<f32> = (0..n * n)
+            .map(|i| {
+                let (y, x) = (i / n, i % n);
+                if y == 0 || x == 0 || y == n - 1 || x == n - 1 {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let mut c = Coverage::default();
+        c.add(&thin, &body, n);
+        assert_eq!(
+            (c.inside, c.holes, c.interior, c.interior_holes),
+            (81, 32, 25, 0)
+        );
+        // A hole of 3 × 3 at the centre, the outline whole: all 9 holes inside.
+        let holed: Vec<f32> = (0..n * n)
+            .map(|i| {
+                if (3..6).contains(&(i / n)) && (3..6).contains(&(i % n)) {
+                    0.2
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let mut c = Coverage::default();
+        c.add(&holed, &body, n);
+        assert_eq!(
+            (c.inside, c.holes, c.interior, c.interior_holes),
+            (81, 9, 25, 9)
+        );
+        assert_eq!((0..n * n).filter(|&i| !ring(i)).count(), c.interior);
     }
 
     #[test]

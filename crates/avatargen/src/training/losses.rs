@@ -71,6 +71,17 @@ pub fn sdf_prior(sdf: &Tensor, body_sdf: &Tensor, kappa: f64) -> Tensor {
     mean_or_zero(&(weight * (sdf - body_sdf).abs()))
 }
 
+/// Body enclosure: mean w(x) max(0, d − d_o), w as in [`sdf_prior`]. A clothed surface
+/// encloses the body, and for nested shapes the outer one's SDF is nowhere above the
+/// inner one's, so d ≤ d_o holds wherever the garments are right; only a surface drawn
+/// inside the body (a hole one can see the background through) pays. Not in the
+/// paper: its prior is symmetric, so raising it to stop holes also holds the garments,
+/// skirts and hair to the body.
+pub fn body_enclosure(sdf: &Tensor, body_sdf: &Tensor, kappa: f64) -> Tensor {
+    let weight = (-(body_sdf.detach().square() / kappa)).exp();
+    mean_or_zero(&(weight * (sdf - body_sdf).relu()))
+}
+
 /// Appearance diversity (MSGAN's mode-seeking term, restricted to the body): for each
 /// pair of seeds rendered at one label, samples 2k and 2k + 1 of `images` (B, C, H, W)
 /// with opacities `masks` (B, 1, H, W) and latents `z` (B, Z), the mean over pixels of
@@ -155,6 +166,40 @@ mod tests {
         let kappa = 0.01;
         let expected = (1.0 * 0.1 + (-0.01f64 / kappa).exp() * 0.1) / 2.0;
         close(&sdf_prior(&d, &d_o, kappa), expected);
+    }
+
+    #[test]
+    fn body_enclosure_by_hand_and_on_nested_spheres() {
+        // Only the sample whose d is above d_o pays: 0.1 − 0 at weight 1, of three.
+        let kappa = 0.01;
+        let d = t(&[0.1, -0.2, -0.05]).set_requires_grad(true);
+        let d_o = t(&[0.0, -0.1, -0.05]);
+        let loss = body_enclosure(&d, &d_o, kappa);
+        close(&loss, 0.1 / 3.0);
+        loss.backward();
+        let grad = d.grad();
+        let grads: Vec<f64> = (0..3).map(|i| grad.double_value(&[i])).collect();
+        assert_eq!(
+            grads,
+            [1.0 / 3.0, 0.0, 0.0],
+            "d's gradient where it is below d_o"
+        );
+
+        // Points along a ray through a body sphere of radius 0.3: a garment sphere of
+        // 0.35 around it has d = |x| − 0.35 ≤ d_o everywhere and costs nothing; one of
+        // 0.25 inside it costs w · 0.05 wherever w's weight reaches.
+        let radii: Vec<f64> = (0..60).map(|i| i as f64 * 0.01).collect();
+        let at = |r: f64| t(&radii.iter().map(|x| x - r).collect::<Vec<_>>());
+        let body = at(0.3);
+        close(&body_enclosure(&at(0.35), &body, kappa), 0.0);
+        let expected = radii
+            .iter()
+            .map(|x| (-(x - 0.3f64).powi(2) / kappa).exp() * 0.05)
+            .sum::<f64>()
+            / radii.len() as f64;
+        close(&body_enclosure(&at(0.25), &body, kappa), expected);
+        // The symmetric prior charges both alike: it cannot tell a garment from a hole.
+        close(&sdf_prior(&at(0.35), &body, kappa), expected);
     }
 
     #[test]

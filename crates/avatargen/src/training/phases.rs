@@ -41,6 +41,9 @@ pub struct StepMetrics {
     pub minimal_surface: f64,
     pub deformation: f64,
     pub prior: f64,
+    /// The body-enclosure term (unweighted; 0 when its weight is 0).
+    #[serde(default)]
+    pub enclosure: f64,
     /// The appearance-diversity term (unweighted; 0 when its weight is 0).
     #[serde(default)]
     pub appearance_diversity: f64,
@@ -159,15 +162,18 @@ pub struct GeneratorRegularisers {
     pub minimal_surface: Tensor,
     pub deformation: Tensor,
     pub prior: Tensor,
+    pub enclosure: Tensor,
 }
 
 impl GeneratorRegularisers {
-    /// λ_Eik L_eik + λ_Minsurf L_minsurf + λ_Deform L_deform + λ_Prior L_prior.
+    /// λ_Eik L_eik + λ_Minsurf L_minsurf + λ_Deform L_deform + λ_Prior L_prior, and our
+    /// λ_Enclosure L_enclosure.
     pub fn weighted(&self, l: &LossConfig) -> Tensor {
         &self.eikonal * l.eikonal
             + &self.minimal_surface * l.minimal_surface
             + &self.deformation * l.deformation
             + &self.prior * l.prior
+            + &self.enclosure * l.enclosure
     }
 }
 
@@ -179,6 +185,11 @@ pub fn generator_regularisation(l: &LossConfig, samples: &SampleData) -> Generat
         deformation: losses::deformation(&samples.deformation),
         prior: if l.body_sdf_prior {
             losses::sdf_prior(&samples.sdf, &samples.prior_target, l.prior_kappa)
+        } else {
+            Tensor::zeros([], (Kind::Float, samples.sdf.device()))
+        },
+        enclosure: if l.enclosure > 0.0 {
+            losses::body_enclosure(&samples.sdf, &samples.prior_target, l.prior_kappa)
         } else {
             Tensor::zeros([], (Kind::Float, samples.sdf.device()))
         },
@@ -414,6 +425,7 @@ impl Trainer {
                 minimal_surface: reg.minimal_surface * share,
                 deformation: reg.deformation * share,
                 prior: reg.prior * share,
+                enclosure: reg.enclosure * share,
             };
         }
         let diversity = if l.appearance_diversity > 0.0 {
@@ -434,6 +446,7 @@ impl Trainer {
             "minimal_surface",
             "deformation",
             "prior",
+            "enclosure",
             "generator",
         ];
         let values = self.averaged(&[
@@ -443,6 +456,7 @@ impl Trainer {
             &reg.minimal_surface,
             &reg.deformation,
             &reg.prior,
+            &reg.enclosure,
             &generator_loss,
         ]);
         let finite = values
@@ -500,7 +514,7 @@ impl Trainer {
         Ok(StepMetrics {
             step: self.step,
             kimg: self.images_seen as f64 / 1000.0,
-            generator: g_values[6],
+            generator: g_values[7],
             discriminator: d_values[0],
             adversarial_g: g_values[1],
             r1: d_values[1],
@@ -508,6 +522,7 @@ impl Trainer {
             minimal_surface: g_values[3],
             deformation: g_values[4],
             prior: g_values[5],
+            enclosure: g_values[6],
             appearance_diversity: g_values[0],
             real_logit: d_values[2],
             fake_logit: d_values[3],
