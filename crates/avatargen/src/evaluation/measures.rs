@@ -693,41 +693,20 @@ mod tests {
         // A 9 × 9 body with the margin of 2: its interior is the 5 × 5 block at 2..7.
         let n = 9;
         let body = vec![true; n * n];
-        let ring = |i: usize| !((2..7).contains(&(i / n)) && (2..7).contains(&(i % n)));
+        let coverage = |hole_at: &dyn Fn(usize, usize) -> bool| {
+            let mask: Vec<f32> = (0..n * n)
+                .map(|i| if hole_at(i / n, i % n) { 0.2 } else { 1.0 })
+                .collect();
+            let mut c = Coverage::default();
+            c.add(&mask, &body, n);
+            (c.inside, c.holes, c.interior, c.interior_holes)
+        };
         // The outline rendered one pixel thin all round: 32 holes, none inside.
-        let thin: Vec<f32> = (0..n * n)
-            .map(|i| {
-                let (y, x) = (i / n, i % n);
-                if y == 0 || x == 0 || y == n - 1 || x == n - 1 {
-                    0.0
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        let mut c = Coverage::default();
-        c.add(&thin, &body, n);
-        assert_eq!(
-            (c.inside, c.holes, c.interior, c.interior_holes),
-            (81, 32, 25, 0)
-        );
+        let thin = coverage(&|y, x| y == 0 || x == 0 || y == n - 1 || x == n - 1);
+        assert_eq!(thin, (81, 32, 25, 0));
         // A hole of 3 × 3 at the centre, the outline whole: all 9 holes inside.
-        let holed: Vec<f32> = (0..n * n)
-            .map(|i| {
-                if (3..6).contains(&(i / n)) && (3..6).contains(&(i % n)) {
-                    0.2
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        let mut c = Coverage::default();
-        c.add(&holed, &body, n);
-        assert_eq!(
-            (c.inside, c.holes, c.interior, c.interior_holes),
-            (81, 9, 25, 9)
-        );
-        assert_eq!((0..n * n).filter(|&i| !ring(i)).count(), c.interior);
+        let holed = coverage(&|y, x| (3..6).contains(&y) && (3..6).contains(&x));
+        assert_eq!(holed, (81, 9, 25, 9));
     }
 
     #[test]
