@@ -7,6 +7,7 @@
 //! latent?).
 
 use crate::apps::cameras::turntable_cameras;
+use crate::data::decode::decode_image;
 use crate::data::posed::{iou, mask_at, pose_labels, silhouette_mask};
 use crate::data::{Dataset, Entry, Label};
 use crate::model::neural_field::canonical_surface_points;
@@ -525,6 +526,16 @@ pub struct Coverage {
 }
 
 impl Coverage {
+    /// Share of the silhouette's pixels that are holes (0 for no silhouette).
+    pub fn hole_fraction(&self) -> f64 {
+        self.holes as f64 / self.inside.max(1) as f64
+    }
+
+    /// The same over its interior.
+    pub fn interior_hole_fraction(&self) -> f64 {
+        self.interior_holes as f64 / self.interior.max(1) as f64
+    }
+
     /// `mask` (opacity per pixel) over `silhouette` (the same pixels, row-major, `width`
     /// wide), added to `self`.
     pub fn add(&mut self, mask: &[f32], silhouette: &[bool], width: usize) {
@@ -544,7 +555,8 @@ impl Coverage {
 }
 
 /// The coverage masks of `entries` (`masks/NAME` for an image `images/NAME`) as
-/// opacities in [0, 1] at `resolution`², row-major; None when any has none.
+/// opacities in [0, 1] at `resolution`², row-major; None when any has none. Decoded
+/// and resized as the dataset's images are (size-checked decode, antialiased bilinear).
 fn dataset_masks(
     dataset: &Dataset,
     entries: &[&Entry],
@@ -560,21 +572,16 @@ fn dataset_masks(
         let Some(bytes) = reader.read(&name).map_err(anyhow::Error::msg)? else {
             return Ok(None);
         };
-        let where_ = || format!("{}: {name}", dataset.path().display());
-        let mask = image::load_from_memory(&bytes)
-            .with_context(|| format!("{} is not a readable image", where_()))?
-            .to_luma8();
-        let mask = if mask.dimensions() == (resolution as u32, resolution as u32) {
-            mask
-        } else {
-            image::imageops::resize(
-                &mask,
-                resolution as u32,
-                resolution as u32,
-                image::imageops::FilterType::Triangle,
-            )
-        };
-        masks.push(mask.pixels().map(|p| p.0[0] as f32 / 255.0).collect());
+        let mask = decode_image(&bytes)
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("{}: {name}", dataset.path().display()))?;
+        // A grey mask decodes to three equal channels.
+        let opacity = (resize_bilinear_aa(
+            &super::images::to_tensor(&mask).narrow(1, 0, 1),
+            resolution as i64,
+        ) + 1.0)
+            / 2.0;
+        masks.push(tensor_to_vec_f32(&opacity));
     }
     Ok(Some(masks))
 }
@@ -650,14 +657,12 @@ pub fn evaluate(
             &colour_histogram(&out.image),
             &colour_histogram(&real),
         ),
-        hole_fraction: coverage.holes as f64 / coverage.inside.max(1) as f64,
-        interior_hole_fraction: coverage.interior_holes as f64 / coverage.interior.max(1) as f64,
-        real_hole_fraction: real_masks
-            .as_ref()
-            .map(|_| real_coverage.holes as f64 / real_coverage.inside.max(1) as f64),
+        hole_fraction: coverage.hole_fraction(),
+        interior_hole_fraction: coverage.interior_hole_fraction(),
+        real_hole_fraction: real_masks.as_ref().map(|_| real_coverage.hole_fraction()),
         real_interior_hole_fraction: real_masks
             .as_ref()
-            .map(|_| real_coverage.interior_holes as f64 / real_coverage.interior.max(1) as f64),
+            .map(|_| real_coverage.interior_hole_fraction()),
         body_opacity: coverage.opacity / coverage.inside.max(1) as f64,
         diversity: pixel_diversity(&at_label)?,
         interior: interior_detail(&out.image, &final_silhouettes)?,

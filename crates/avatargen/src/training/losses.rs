@@ -67,8 +67,12 @@ pub fn deformation(delta: &Tensor) -> Tensor {
 /// Body-SDF prior: mean w(x) |d − d_o| with w = exp(−d_o²/κ), so the prior holds near
 /// the body and lets go further out (hair, loose clothes).
 pub fn sdf_prior(sdf: &Tensor, body_sdf: &Tensor, kappa: f64) -> Tensor {
-    let weight = (-(body_sdf.detach().square() / kappa)).exp();
-    mean_or_zero(&(weight * (sdf - body_sdf).abs()))
+    mean_or_zero(&(prior_weight(body_sdf, kappa) * (sdf - body_sdf).abs()))
+}
+
+/// w(x) = exp(−d_o²/κ), held constant: the prior holds near the body surface.
+fn prior_weight(body_sdf: &Tensor, kappa: f64) -> Tensor {
+    (-(body_sdf.detach().square() / kappa)).exp()
 }
 
 /// Body enclosure: mean w(x) max(0, d − d_o), w as in [`sdf_prior`]. A clothed surface
@@ -78,8 +82,7 @@ pub fn sdf_prior(sdf: &Tensor, body_sdf: &Tensor, kappa: f64) -> Tensor {
 /// paper: its prior is symmetric, so raising it to stop holes also holds the garments,
 /// skirts and hair to the body.
 pub fn body_enclosure(sdf: &Tensor, body_sdf: &Tensor, kappa: f64) -> Tensor {
-    let weight = (-(body_sdf.detach().square() / kappa)).exp();
-    mean_or_zero(&(weight * (sdf - body_sdf).relu()))
+    mean_or_zero(&(prior_weight(body_sdf, kappa) * (sdf - body_sdf).relu()))
 }
 
 /// Appearance diversity (MSGAN's mode-seeking term, restricted to the body): for each
