@@ -683,7 +683,7 @@ fn the_discriminator_check_compares_training_held_out_and_generated_images() {
     .unwrap();
     let open = |p: &Path| Arc::new(Dataset::open(p, &OpenOptions::default()).unwrap());
     let trainer = Trainer::new(&micro_config(), 0, Device::Cpu).unwrap();
-    let same = discriminator_logits(&trainer, open(&data), open(&data), 6, 1).unwrap();
+    let same = discriminator_logits(&trainer, open(&data), open(&data), 6, 1, false).unwrap();
     assert_eq!(same.training.count, 6);
     assert_eq!(same.generated.count, 6);
     assert_eq!(same.training.mean, same.held_out.mean);
@@ -691,8 +691,63 @@ fn the_discriminator_check_compares_training_held_out_and_generated_images() {
     assert_eq!(same.held_out_towards_generated, 0.0);
     assert_eq!(same.r_t, same.training.mean_sign);
     assert!(same.generated.mean.is_finite() && same.generated.std > 0.0);
-    let held = discriminator_logits(&trainer, open(&data), open(&other), 6, 1).unwrap();
+    let held = discriminator_logits(&trainer, open(&data), open(&other), 6, 1, false).unwrap();
     assert_eq!(held.training.mean, same.training.mean);
     assert_ne!(held.held_out.mean, same.held_out.mean);
-    assert!(discriminator_logits(&trainer, open(&data), open(&other), 0, 1).is_err());
+    assert!(discriminator_logits(&trainer, open(&data), open(&other), 0, 1, false).is_err());
+    // The final images are judged through the training blur of the checkpoint's kimg.
+    assert_eq!(same.blur_sigma, trainer.config.loss.blur_sigma_at(0.0));
+    assert!(same.blur_sigma > 0.0 && same.outline.is_none());
+}
+
+/// The outline probe moves the outlines of the images the check already judges and
+/// leaves every other figure as it was; an empty mask has no outline to move (a change
+/// of exactly 0), and data without masks is refused, naming them.
+#[test]
+fn the_outline_probe_moves_the_outlines_and_nothing_else() {
+    use avatargen::data::{Dataset, OpenOptions};
+    use avatargen::evaluation::overfitting::discriminator_logits;
+    use std::sync::Arc;
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let open = |p: &Path| Arc::new(Dataset::open(p, &OpenOptions::default()).unwrap());
+    let trainer = Trainer::new(&micro_config(), 0, Device::Cpu).unwrap();
+    let plain = discriminator_logits(&trainer, open(&data), open(&data), 6, 1, false).unwrap();
+    let probed = discriminator_logits(&trainer, open(&data), open(&data), 6, 1, true).unwrap();
+    for (a, b) in [
+        (&plain.training, &probed.training),
+        (&plain.held_out, &probed.held_out),
+        (&plain.generated, &probed.generated),
+    ] {
+        assert_eq!((a.mean, a.std), (b.mean, b.std));
+    }
+    let outline = probed.outline.unwrap();
+    for change in [
+        outline.real.grown,
+        outline.real.shrunk,
+        outline.generated.grown,
+        outline.generated.shrunk,
+    ] {
+        assert!(change.is_finite() && change != 0.0, "{outline:?}");
+    }
+
+    let blank_dir = tempfile::tempdir().unwrap();
+    let blank = dataset(blank_dir.path());
+    for entry in std::fs::read_dir(blank.join("masks")).unwrap() {
+        let path = entry.unwrap().path();
+        image::GrayImage::new(32, 32).save(&path).unwrap();
+    }
+    let empty = discriminator_logits(&trainer, open(&blank), open(&blank), 6, 1, true)
+        .unwrap()
+        .outline
+        .unwrap();
+    assert_eq!((empty.real.grown, empty.real.shrunk), (0.0, 0.0));
+    assert_eq!(empty.generated.grown, outline.generated.grown);
+
+    std::fs::remove_dir_all(blank.join("masks")).unwrap();
+    let refused = discriminator_logits(&trainer, open(&blank), open(&blank), 6, 1, true)
+        .err()
+        .unwrap();
+    assert!(format!("{refused:#}").contains("masks"), "{refused:#}");
 }

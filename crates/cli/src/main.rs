@@ -385,6 +385,11 @@ enum EvalWhat {
         num: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Also the logit change when each outline grows or shrinks by a pixel, on the
+        /// data (it needs its masks/) and on generated images: which way the
+        /// discriminator would move the limbs' edges.
+        #[arg(long)]
+        outline: bool,
     },
 }
 
@@ -993,6 +998,7 @@ fn main() -> Result<()> {
                 held_out,
                 num,
                 seed,
+                outline,
             }) => {
                 let trainer = avatargen::training::Trainer::resume(
                     &checkpoint,
@@ -1010,6 +1016,7 @@ fn main() -> Result<()> {
                     open(&held_out)?,
                     num,
                     seed,
+                    outline,
                 )?;
                 println!("{}", serde_json::to_string(&report)?);
                 Ok(())

@@ -557,7 +557,7 @@ impl Coverage {
 /// The coverage masks of `entries` (`masks/NAME` for an image `images/NAME`) as
 /// opacities in [0, 1] at `resolution`², row-major; None when any has none. Decoded
 /// and resized as the dataset's images are (size-checked decode, antialiased bilinear).
-fn dataset_masks(
+pub(crate) fn dataset_masks(
     dataset: &Dataset,
     entries: &[&Entry],
     resolution: usize,
