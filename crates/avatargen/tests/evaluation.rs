@@ -491,6 +491,12 @@ fn the_measures_set_the_datas_own_masks_beside_the_generators_holes() {
     );
     assert!(holes < 0.02, "the data's holes {holes}");
     assert_eq!(inside, 0.0);
+    // The clothes reach beyond the body: the mask's pixels outside the silhouette.
+    let beyond = own.real_beyond_body_fraction.unwrap();
+    assert!(
+        beyond > 0.02 && beyond < 1.0,
+        "the data beyond the body {beyond}"
+    );
     // Each image's mask is set against its own label: two swapped, the others' bodies
     // show through.
     let swapped = tempfile::tempdir().unwrap();
@@ -510,5 +516,7 @@ fn the_measures_set_the_datas_own_masks_beside_the_generators_holes() {
     std::fs::remove_dir_all(&masks).unwrap();
     let without = measure(swapped.path());
     assert_eq!(without.real_hole_fraction, None);
+    assert_eq!(without.real_beyond_body_fraction, None);
     assert_eq!(without.hole_fraction, own.hole_fraction);
+    assert_eq!(without.beyond_body_fraction, own.beyond_body_fraction);
 }

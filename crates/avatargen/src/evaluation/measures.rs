@@ -41,6 +41,13 @@ pub struct Evaluation {
     /// scores. None for a dataset without masks.
     pub real_hole_fraction: Option<f64>,
     pub real_interior_hole_fraction: Option<f64>,
+    /// Pixels outside the body silhouettes rendered with opacity above 0.5, as a share
+    /// of the silhouettes' pixels: the garments, hair and loose clothes drawn beyond the
+    /// undressed body. A generator that draws its people slimmer than the data's scores
+    /// below `real_beyond_body_fraction` without a single hole.
+    pub beyond_body_fraction: f64,
+    /// The same of the data's own masks (None without them).
+    pub real_beyond_body_fraction: Option<f64>,
     /// Mean rendered opacity over the body silhouettes' pixels (1: opaque throughout). A
     /// body that is opaque enough to pass the 0.5 of `hole_fraction` can still let the
     /// background through, which washes its colours out.
@@ -523,6 +530,8 @@ pub struct Coverage {
     /// them rendered with opacity ≤ 0.5.
     pub interior: usize,
     pub interior_holes: usize,
+    /// Pixels outside the silhouette rendered with opacity above 0.5.
+    pub beyond: usize,
 }
 
 impl Coverage {
@@ -534,6 +543,11 @@ impl Coverage {
     /// The same over its interior.
     pub fn interior_hole_fraction(&self) -> f64 {
         self.interior_holes as f64 / self.interior.max(1) as f64
+    }
+
+    /// Pixels drawn beyond the silhouette per silhouette pixel (0 for no silhouette).
+    pub fn beyond_fraction(&self) -> f64 {
+        self.beyond as f64 / self.inside.max(1) as f64
     }
 
     /// `mask` (opacity per pixel) over `silhouette` (the same pixels, row-major, `width`
@@ -549,6 +563,8 @@ impl Coverage {
                     self.interior += 1;
                     self.interior_holes += hole;
                 }
+            } else {
+                self.beyond += usize::from(m > 0.5);
             }
         }
     }
@@ -663,6 +679,8 @@ pub fn evaluate(
         real_interior_hole_fraction: real_masks
             .as_ref()
             .map(|_| real_coverage.interior_hole_fraction()),
+        beyond_body_fraction: coverage.beyond_fraction(),
+        real_beyond_body_fraction: real_masks.as_ref().map(|_| real_coverage.beyond_fraction()),
         body_opacity: coverage.opacity / coverage.inside.max(1) as f64,
         diversity: pixel_diversity(&at_label)?,
         interior: interior_detail(&out.image, &final_silhouettes)?,
@@ -686,10 +704,13 @@ mod tests {
         );
         assert_eq!((c.inside, c.holes), (3, 2));
         assert!((c.opacity - 1.75).abs() < 1e-12);
+        // Beyond the silhouette only the 0.9 is drawn: one pixel per three inside.
+        assert_eq!(c.beyond, 1);
+        assert!((c.beyond_fraction() - 1.0 / 3.0).abs() < 1e-12);
         // A row of one pixel has no interior.
         assert_eq!((c.interior, c.interior_holes), (0, 0));
-        c.add(&[0.75], &[true], 1);
-        assert_eq!((c.inside, c.holes), (4, 2));
+        c.add(&[0.75, 0.5], &[true, false], 2);
+        assert_eq!((c.inside, c.holes, c.beyond), (4, 2, 1));
         assert!((c.opacity - 2.5).abs() < 1e-12);
     }
 
