@@ -145,35 +145,28 @@ pub fn discriminator_logits(
     let judge = |image: &Tensor, raw: &Tensor, condition: &Tensor| {
         tch::no_grad(|| d.forward_dual(&gaussian_blur(image, blur_sigma), raw, condition))
     };
-    // Sums of the logit changes [real grown, real shrunk, generated grown, generated shrunk].
-    let mut moved = [0f64; 4];
-    let mut moved_count = [0usize; 2];
-    // The summed logit changes of the first `count` images, outline grown and shrunk.
-    let probe = |image: &Tensor,
-                 raw: &Tensor,
-                 opacity: &Tensor,
-                 condition: &Tensor,
-                 logits: &Tensor,
-                 count: usize| {
-        let base = logit_values(logits);
-        let masks = (
-            outline_mask(opacity, image.size()[3]),
-            outline_mask(opacity, raw.size()[3]),
-        );
-        [true, false].map(|grow| {
-            let changed = judge(
-                &move_outline(image, &masks.0, grow),
-                &move_outline(raw, &masks.1, grow),
-                condition,
+    // Per image, the logit change with the outline [grown, shrunk], of [the data, the
+    // generated images]; cut to `num` like the sets.
+    let mut moved: [[Vec<f64>; 2]; 2] = Default::default();
+    let probe =
+        |image: &Tensor, raw: &Tensor, opacity: &Tensor, condition: &Tensor, base: &[f64]| {
+            let masks = (
+                outline_mask(opacity, image.size()[3]),
+                outline_mask(opacity, raw.size()[3]),
             );
-            logit_values(&changed)
-                .iter()
-                .zip(&base)
-                .take(count)
-                .map(|(a, b)| a - b)
-                .sum::<f64>()
-        })
-    };
+            [true, false].map(|grow| {
+                let changed = judge(
+                    &move_outline(image, &masks.0, grow),
+                    &move_outline(raw, &masks.1, grow),
+                    condition,
+                );
+                logit_values(&changed)
+                    .iter()
+                    .zip(base)
+                    .map(|(a, b)| a - b)
+                    .collect::<Vec<_>>()
+            })
+        };
     let training_masks = training.clone();
     let mut sets: [Vec<f64>; 3] = Default::default();
     let mut generate = GenerateOptions::training(&trainer.config, neural);
@@ -190,10 +183,8 @@ pub fn discriminator_logits(
                 let bodies = batch.bodies.to_device(device).to_kind(Kind::Float);
                 let condition = Tensor::cat(&[&cameras, &bodies], 1);
                 let real_raw = resize_bilinear_aa(&real, neural);
-                let logits = judge(&real, &real_raw, &condition);
-                sets[which].extend(logit_values(&logits));
-                let wanted = (num - moved_count[0].min(num)).min(n as usize);
-                if which == 0 && outline && wanted > 0 {
+                let logits = logit_values(&judge(&real, &real_raw, &condition));
+                if which == 0 && outline {
                     let entries: Vec<_> = batch
                         .indices
                         .iter()
@@ -209,12 +200,11 @@ pub fn discriminator_logits(
                     let opacity = Tensor::from_slice(&masks.concat())
                         .view([n, 1, resolution, resolution])
                         .to_device(device);
-                    let [grown, shrunk] =
-                        probe(&real, &real_raw, &opacity, &condition, &logits, wanted);
-                    moved[0] += grown;
-                    moved[1] += shrunk;
-                    moved_count[0] += wanted;
+                    let [grown, shrunk] = probe(&real, &real_raw, &opacity, &condition, &logits);
+                    moved[0][0].extend(grown);
+                    moved[0][1].extend(shrunk);
                 }
+                sets[which].extend(logits);
                 if which == 0 {
                     let input = GeneratorInput {
                         z: crate::random_stream::randn(
@@ -230,22 +220,14 @@ pub fn discriminator_logits(
                             .generator
                             .forward(&trainer.context, &input, &generate)
                     })?;
-                    let fake = judge(&out.image, &out.raw_rgb, &condition);
-                    sets[2].extend(logit_values(&fake));
-                    let wanted = (num - moved_count[1].min(num)).min(n as usize);
-                    if outline && wanted > 0 {
-                        let [grown, shrunk] = probe(
-                            &out.image,
-                            &out.raw_rgb,
-                            &out.mask,
-                            &condition,
-                            &fake,
-                            wanted,
-                        );
-                        moved[2] += grown;
-                        moved[3] += shrunk;
-                        moved_count[1] += wanted;
+                    let fake = logit_values(&judge(&out.image, &out.raw_rgb, &condition));
+                    if outline {
+                        let [grown, shrunk] =
+                            probe(&out.image, &out.raw_rgb, &out.mask, &condition, &fake);
+                        moved[1][0].extend(grown);
+                        moved[1][1].extend(shrunk);
                     }
+                    sets[2].extend(fake);
                 }
             }
             sets[which].truncate(num);
@@ -253,13 +235,17 @@ pub fn discriminator_logits(
         Ok(())
     })?;
     sets[2].truncate(num);
-    let response = |slot: usize| OutlineResponse {
-        grown: moved[2 * slot] / moved_count[slot].max(1) as f64,
-        shrunk: moved[2 * slot + 1] / moved_count[slot].max(1) as f64,
+    let mean = |changes: &[f64]| {
+        let changes = &changes[..changes.len().min(num)];
+        changes.iter().sum::<f64>() / changes.len().max(1) as f64
+    };
+    let response = |[grown, shrunk]: &[Vec<f64>; 2]| OutlineResponse {
+        grown: mean(grown),
+        shrunk: mean(shrunk),
     };
     let outline = outline.then(|| OutlineProbe {
-        real: response(0),
-        generated: response(1),
+        real: response(&moved[0]),
+        generated: response(&moved[1]),
     });
     let [training, held_out, generated] = sets.map(|s| LogitStats::of(&s));
     let gap = training.mean - generated.mean;
