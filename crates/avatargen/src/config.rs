@@ -517,8 +517,11 @@ impl Config {
         t.snapshot_kimg = 1.0;
         t.disc_bf16_blocks = 0;
         // Without it the seeds collapse to one appearance within 2 kimg at this size
-        // (issue 17; docs/evaluation.md, "The cause and the fix").
-        c.loss.appearance_diversity = 2.0;
+        // (issue 17; docs/evaluation.md, "The cause and the fix"). At 2 the seeds' VGG16
+        // spread at one label sat on 0.70 of the data's over 4–6 kimg (0.68–0.71); at 4
+        // it is 0.75 there, FD-VGG16 a little lower, the holes under 1% ("A stronger
+        // appearance-diversity term").
+        c.loss.appearance_diversity = 4.0;
         // At the paper's weight 1 the body SDF prior lets the surface leave the body
         // within 2 kimg at this size (12% of the body's pixels see-through); 10 holds it
         // (0.6%) and keeps more of the seeds' variety (issue 17; docs/evaluation.md, "The
