@@ -520,8 +520,8 @@ impl Config {
         // (issue 17; docs/evaluation.md, "The cause and the fix"). At 2 the seeds' VGG16
         // spread at one label sat on 0.70 of the data's over 4–6 kimg (0.68–0.71); at 3
         // it is 0.73 there and at 4 0.75, FD-VGG16 as low or lower; but at 4 the holes
-        // reach 1.9% by 7 kimg, where at 3 they stay under 1% ("A stronger
-        // appearance-diversity term").
+        // reach 1.9% at 7 kimg, where at 3 they are 0.9% and level at 1.1% at 8–9 ("A
+        // stronger appearance-diversity term").
         c.loss.appearance_diversity = 3.0;
         // At the paper's weight 1 the body SDF prior lets the surface leave the body
         // within 2 kimg at this size (12% of the body's pixels see-through); 10 holds it
